@@ -1,0 +1,114 @@
+"""The life cycle every aisle process shares: signals, logging, session, token, health.
+
+A service's ``main`` is::
+
+    with service_context("sim", settings) as ctx:
+        ... ctx.bus.subscribe(...); loop until ctx.stopping.is_set() ...
+
+On entry: SIGTERM becomes ``SystemExit`` (so ``with`` blocks unwind and the zenoh session is
+closed: a process with live callback subscribers otherwise hangs at exit), logging is
+structured, the session opens (waiting for the router if needed), a liveliness token
+``alive/<service>/<instance>`` is declared and a ServiceHealth beacon starts. On exit, all of
+it is undone in reverse order.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+from services.common.bus import Bus, QoS, open_session, zenoh_config
+from services.common.keys import Keys
+from services.common.logs import setup_logging
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.settings import ServiceSettings
+
+
+def _raise_system_exit(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
+def install_signal_handlers() -> None:
+    """Turn SIGTERM into SystemExit (Ctrl-C already raises KeyboardInterrupt)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _raise_system_exit)
+
+
+@dataclass
+class ServiceContext:
+    """What a running service has: its settings, bus, keys, logger and a stop flag."""
+
+    name: str
+    settings: ServiceSettings
+    bus: Bus
+    log: logging.Logger
+    stopping: threading.Event = field(default_factory=threading.Event)
+    started: float = field(default_factory=time.monotonic)
+    health_counters: Callable[[], dict[str, int]] | None = None
+    status: int = pb.HEALTH_STATUS_OK
+    detail: str = ""
+
+    @property
+    def keys(self) -> Keys:
+        """The key expressions of this service's site."""
+        return self.bus.keys
+
+    def health(self, seq: int = 0) -> pb.ServiceHealth:
+        """This service's ServiceHealth message now."""
+        counters = {f"bus_{k}": v for k, v in self.bus.stats.snapshot().items()}
+        if self.health_counters is not None:
+            counters.update(self.health_counters())
+        return pb.ServiceHealth(
+            service=self.name,
+            instance=self.settings.instance,
+            status=self.status,  # type: ignore[arg-type]
+            detail=self.detail,
+            counters=counters,
+            uptime_ms=int((time.monotonic() - self.started) * 1000),
+            seq=seq,
+        )
+
+
+def _beacon(ctx: ServiceContext) -> None:
+    key = ctx.keys.health(ctx.name, ctx.settings.instance)
+    seq = 0
+    while not ctx.stopping.wait(ctx.settings.health_period_s):
+        seq += 1
+        try:
+            ctx.bus.publish(key, ctx.health(seq), QoS.STREAM)
+        except Exception:  # a beacon must never take the service down
+            ctx.log.exception("health beacon failed")
+
+
+@contextmanager
+def service_context(name: str, settings: ServiceSettings) -> Iterator[ServiceContext]:
+    """Run the body as service ``name``: see the module docstring for what this sets up."""
+    install_signal_handlers()
+    setup_logging(settings.log_level, settings.log_format)
+    log = logging.getLogger(f"aisle.{name}")
+    keys = Keys(settings.site)
+    log.info(
+        "starting",
+        extra={"site": settings.site, "instance": settings.instance, "connect": settings.connect},
+    )
+    session = open_session(zenoh_config(settings))
+    try:
+        bus = Bus(session, keys, name=name)
+        ctx = ServiceContext(name=name, settings=settings, bus=bus, log=log)
+        bus.declare_alive(keys.alive(name, settings.instance))
+        beacon = threading.Thread(target=_beacon, args=(ctx,), name="health", daemon=True)
+        beacon.start()
+        log.info("ready")
+        try:
+            yield ctx
+        finally:
+            ctx.stopping.set()
+            beacon.join(timeout=2.0)
+    finally:
+        session.close()
+        log.info("stopped")

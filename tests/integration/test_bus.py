@@ -1,0 +1,121 @@
+"""A real router and real processes on 127.0.0.1 exchanging typed messages."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import threading
+import time
+
+import pytest
+
+from services.common.bus import Bus, open_session, zenoh_config
+from services.common.keys import Keys
+from services.common.settings import ServiceSettings
+from tests.conftest import spawn, stop
+
+pytestmark = pytest.mark.integration
+
+
+def peer(role: str, router: str, site: str, *extra: str):
+    return spawn(
+        [
+            sys.executable,
+            "-m",
+            "tests.integration.peer",
+            role,
+            "--connect",
+            router,
+            "--site",
+            site,
+            *extra,
+        ]
+    )
+
+
+def read_json_lines(proc, until, timeout: float = 20.0) -> list[dict]:
+    """Read the JSON lines ``proc`` prints until ``until(line)`` holds.
+
+    Log lines (not JSON) are kept in ``proc.log_lines``.
+    """
+    lines: list[dict] = []
+    if not hasattr(proc, "log_lines"):
+        proc.log_lines = []
+    found = threading.Event()
+
+    def reader():
+        for raw in proc.stdout:
+            if raw.startswith("{"):
+                item = json.loads(raw)
+                lines.append(item)
+                if until(item):
+                    found.set()
+                    return
+            else:
+                proc.log_lines.append(raw)
+
+    thread = threading.Thread(target=reader, daemon=True)
+    thread.start()
+    assert found.wait(timeout), f"timed out; got {lines}"
+    return lines
+
+
+def test_two_processes_exchange_typed_messages_and_garbage_is_counted(router, site):
+    listener = peer("listen", router, site)
+    try:
+        read_json_lines(listener, lambda item: item.get("ready"))
+        publisher = peer("publish", router, site, "--count", "5")
+        lines = read_json_lines(listener, lambda item: "stats" in item)
+        assert publisher.wait(timeout=20) == 0
+        seqs = [item["seq"] for item in lines if "seq" in item]
+        # Every good message arrives, in order, despite the garbage in between.
+        assert seqs == [*range(1, 11), 10_000]
+        assert [item["robots"] for item in lines if item.get("seq") == 3] == [["r3"]]
+        stats = lines[-1]["stats"]
+        assert stats["rejected"] == 3  # foreign encoding, corrupt bytes, wrong type
+        assert stats["received"] == 11
+        assert listener.poll() is None, "the listener must keep running after garbage"
+    finally:
+        out = "".join(listener.log_lines) + stop(listener)
+    assert "dropped a bad payload" in out
+
+
+def test_a_killed_process_token_disappears_and_a_watcher_sees_it(router, site):
+    keys = Keys(site)
+    settings = ServiceSettings(site=site, connect=[router], instance="watcher")
+    changes: list[tuple[str, bool]] = []
+    session = open_session(zenoh_config(settings))
+    try:
+        bus = Bus(session, keys)
+        bus.watch_alive(keys.alive(), lambda key, alive: changes.append((key, alive)))
+        proc = peer("alive", router, site)
+        try:
+            read_json_lines(proc, lambda item: item.get("ready"))
+            token_key = keys.alive("peer-alive", "alive")
+            deadline = time.monotonic() + 10
+            while (token_key, True) not in changes and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert (token_key, True) in changes
+            assert token_key in bus.alive_now(keys.alive())
+            os.killpg(proc.pid, signal.SIGKILL)
+            killed_at = time.monotonic()
+            while (token_key, False) not in changes and time.monotonic() < killed_at + 10:
+                time.sleep(0.005)
+            assert (token_key, False) in changes
+            assert time.monotonic() - killed_at < 2.0
+        finally:
+            stop(proc)
+    finally:
+        session.close()
+
+
+def test_a_service_waiting_for_a_missing_router_still_stops_on_sigterm(site):
+    proc = peer("alive", "tcp/127.0.0.1:9", site)  # nothing listens on port 9
+    time.sleep(1.5)
+    assert proc.poll() is None
+    started = time.monotonic()
+    os.killpg(proc.pid, signal.SIGTERM)
+    proc.wait(timeout=5)
+    assert time.monotonic() - started < 3.0
