@@ -1,0 +1,352 @@
+"""The ``sim`` service: the pure :class:`World` on the bus, with its clock and recorder.
+
+Per cycle, in this order (the order is what makes lockstep runs reproducible):
+
+1. publish the world's states and the events of the last cycle, then ClockTick *k*;
+2. lockstep: wait until every registered participant acknowledged *k* (re-sending *k* every
+   second); real time: sleep until the cycle's wall-clock deadline;
+3. apply every plan, robot command and human instruction received, sorted by key (each key
+   has one publisher, whose messages arrive in order);
+4. step the world by one period.
+
+In lockstep every publication uses the reliable, blocking, high-priority profile, so a
+participant has the states of tick *k* before tick *k* itself. Robots stop where they are
+when the last ``fleet`` liveliness token disappears (fail safe).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Literal
+
+from google.protobuf.json_format import MessageToDict
+from pydantic import Field
+
+from services.common.bus import Inbox, QoS, Received
+from services.common.layout import Layout, load_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.runtime import ServiceContext, service_context
+from services.common.settings import ServiceSettings
+from services.sim.scenario import Scenario, generate_scenario, load_scenario
+from services.sim.world import SimConfig, World
+
+
+class SimSettings(ServiceSettings):
+    """Settings of the simulator (env prefix ``AISLE_``)."""
+
+    scenario: str | None = Field(None, description="scenario file; default: generated")
+    layout: str = Field("default", description="layout for a generated scenario")
+    clock: Literal["lockstep", "realtime"] = "realtime"
+    speed: float = Field(1.0, gt=0, description="real-time clock: sim seconds per wall second")
+    duration_s: float | None = Field(None, gt=0, description="stop after this much sim time")
+    seed: int = 0
+    robots: int = Field(20, ge=0, description="robots of a generated scenario")
+    humans: int = Field(1, ge=0, description="workers of a generated scenario")
+    period_ms: int = Field(100, gt=0, description="cycle length in sim milliseconds")
+    record: str | None = Field(None, description="write every cycle to this JSONL file")
+    human_plans: Literal["self", "hap"] = "self"
+    wait_for: list[str] = Field(
+        default_factory=list, description="lockstep participants to wait for before tick 0"
+    )
+    wait_timeout_s: float = 60.0
+
+
+def build_world(settings: SimSettings) -> tuple[World, Scenario, Layout]:
+    """The world a settings object describes (scenario file, or generated from the seed)."""
+    if settings.scenario:
+        scenario, layout = load_scenario(settings.scenario)
+    else:
+        layout = load_layout(settings.layout)
+        duration = settings.duration_s or 24 * 3600.0
+        scenario = generate_scenario(
+            layout,
+            settings.seed,
+            robots=settings.robots,
+            humans=settings.humans,
+            duration_s=duration,
+            assignments_per_human=max(30, int(duration / 20)),
+            layout_ref=settings.layout,
+        )
+    config = SimConfig(period_ms=settings.period_ms, human_plans=settings.human_plans)
+    return World(layout, scenario, config), scenario, layout
+
+
+def _rounded(value: float) -> float:
+    return round(value, 3) + 0.0  # + 0.0 turns -0.0 into 0.0
+
+
+class Recorder:
+    """Writes a run as JSON lines: a header, one line per cycle, the final counters.
+
+    Floats are rounded to millimetres and keys sorted, so identical runs give identical
+    bytes. The record is the simulator's own truth: it includes each worker's ``deviating``
+    flag and deviation target, which never go on the bus.
+    """
+
+    def __init__(self, path: str | Path, world: World, scenario: Scenario, clock: str) -> None:
+        self.file = Path(path).open("w")  # noqa: SIM115 - closed in close()
+        self.world = world
+        self._write(
+            {
+                "kind": "header",
+                "scenario": scenario.name,
+                "seed": scenario.seed,
+                "layout": world.layout.name,
+                "period_ms": world.config.period_ms,
+                "clock": clock,
+                "robots": sorted(world.robots),
+                "humans": sorted(world.humans),
+            }
+        )
+
+    def _write(self, data: dict[str, object]) -> None:
+        self.file.write(json.dumps(data, sort_keys=True, separators=(",", ":")) + "\n")
+
+    def cycle(self, events: list[pb.Event]) -> None:
+        """Record the world as it is after a cycle, with that cycle's events."""
+        world = self.world
+        self._write(
+            {
+                "kind": "cycle",
+                "t": world.t_ms,
+                "robots": [
+                    [
+                        r.id,
+                        _rounded(r.x),
+                        _rounded(r.y),
+                        _rounded(r.heading),
+                        r.motion,
+                        r.resource,
+                        r.carried_rack,
+                        r.plan.plan_id if r.plan else "",
+                    ]
+                    for r in world.robots.values()
+                ],
+                "humans": [
+                    [
+                        h.id,
+                        _rounded(h.x),
+                        _rounded(h.y),
+                        h.activity,
+                        h.deviating,
+                        h.deviation_target if h.deviating else "",
+                        h.plan_id,
+                    ]
+                    for h in world.humans.values()
+                ],
+                "events": [MessageToDict(e, preserving_proto_field_name=True) for e in events],
+            }
+        )
+
+    def close(self) -> None:
+        """Write the final counters and close the file."""
+        counters = MessageToDict(
+            self.world.counters,
+            preserving_proto_field_name=True,
+            always_print_fields_with_no_presence=True,
+        )
+        self._write({"kind": "end", "t": self.world.t_ms, "counters": counters})
+        self.file.close()
+
+
+class _Lockstep:
+    """The simulator's side of the lockstep clock: who takes part and who has acknowledged."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.participants: set[str] = set()
+        self.acks: dict[int, set[str]] = {}
+
+    def on_token(self, key: str, alive: bool) -> None:
+        name = key.rsplit("/", 1)[-1]
+        with self.cond:
+            (self.participants.add if alive else self.participants.discard)(name)
+            self.cond.notify_all()
+
+    def on_ack(self, item: Received[pb.TickAck]) -> None:
+        with self.cond:
+            self.acks.setdefault(item.message.tick, set()).add(item.message.participant)
+            self.cond.notify_all()
+
+    def missing(self, tick: int) -> set[str]:
+        return self.participants - self.acks.get(tick, set())
+
+
+def run_sim(settings: SimSettings) -> int:
+    """Run the simulator service until the duration is reached or it is stopped."""
+    with service_context("sim", settings) as ctx:
+        world, scenario, _layout = build_world(settings)
+        ctx.log.info(
+            "world ready",
+            extra={
+                "scenario": scenario.name,
+                "robots": len(world.robots),
+                "humans": len(world.humans),
+                "clock": settings.clock,
+                "period_ms": settings.period_ms,
+            },
+        )
+        return SimLoop(ctx, settings, world, scenario).run()
+
+
+class SimLoop:
+    """The cycle loop of the sim service (see the module docstring)."""
+
+    def __init__(
+        self, ctx: ServiceContext, settings: SimSettings, world: World, scenario: Scenario
+    ) -> None:
+        self.ctx, self.settings, self.world, self.scenario = ctx, settings, world, scenario
+        self.keys = ctx.keys
+        self.lockstep = settings.clock == "lockstep"
+        self.inbox: Inbox[Received] = Inbox(maxlen=100_000)
+        self.sync = _Lockstep()
+        self.fleets: set[str] = set()
+        self.fleet_lost = False
+        self._fleet_lock = threading.Lock()
+        self._snapshot = world.snapshot()
+        self.state_qos = QoS.COMMAND if self.lockstep else QoS.STREAM
+        self.event_qos = QoS.COMMAND if self.lockstep else QoS.EVENT
+        self.recorder = (
+            Recorder(settings.record, world, scenario, settings.clock) if settings.record else None
+        )
+        bus, keys = ctx.bus, self.keys
+        bus.subscribe_inbox(keys.plan(), pb.TimedPlan, self.inbox)
+        bus.subscribe_inbox(keys.robot_command(), pb.RobotCommand, self.inbox)
+        bus.subscribe_inbox(keys.human_instruction(), pb.HumanInstruction, self.inbox)
+        bus.subscribe(keys.clock_ack(), pb.TickAck, self.sync.on_ack)  # type: ignore[arg-type]
+        bus.watch_alive(keys.clock_participant(), self.sync.on_token)
+        bus.watch_alive(keys.alive("fleet"), self._on_fleet)
+        bus.serve(keys.rpc("world_state"), lambda _params: self._snapshot)
+        ctx.health_counters = self._health
+
+    def _health(self) -> dict[str, int]:
+        return {"tick": int(self._snapshot.tick), **self.world.counter_values()}
+
+    def _on_fleet(self, key: str, alive: bool) -> None:
+        with self._fleet_lock:
+            if alive:
+                self.fleets.add(key)
+                self.fleet_lost = False
+            else:
+                self.fleets.discard(key)
+                if not self.fleets:
+                    self.fleet_lost = True
+
+    def run(self) -> int:
+        """Cycle until the scenario's (or the configured) duration; returns an exit code."""
+        settings, world = self.settings, self.world
+        duration_ms = int((settings.duration_s or self.scenario.duration_s) * 1000)
+        if self.lockstep and settings.wait_for:
+            self._wait_for_participants(settings.wait_for, settings.wait_timeout_s)
+        period_wall = settings.period_ms / 1000.0 / settings.speed
+        next_deadline = time.monotonic()
+        last_progress = time.monotonic()
+        events: list[pb.Event] = []
+        try:
+            while world.t_ms < duration_ms and not self.ctx.stopping.is_set():
+                self._publish(events)
+                tick = pb.ClockTick(
+                    tick=world.tick,
+                    sim_ms=world.t_ms,
+                    period_ms=settings.period_ms,
+                    lockstep=self.lockstep,
+                )
+                self.ctx.bus.publish(self.keys.clock_tick(), tick, QoS.COMMAND)
+                if self.lockstep:
+                    self._await_acks(tick)
+                else:
+                    next_deadline += period_wall
+                    delay = next_deadline - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    elif delay < -1.0:
+                        next_deadline = time.monotonic()  # do not try to catch up forever
+                self._apply_inputs()
+                out = world.step()
+                events = out.events
+                for order in out.orders:
+                    self.ctx.bus.publish(self.keys.orders_new(), order, QoS.COMMAND)
+                for assignment in out.assignments:
+                    self.ctx.bus.publish(
+                        self.keys.human_assignment(assignment.human_id), assignment, QoS.COMMAND
+                    )
+                if self.recorder:
+                    self.recorder.cycle(events)
+                if time.monotonic() - last_progress > 10.0:
+                    last_progress = time.monotonic()
+                    self.ctx.log.info(
+                        "progress",
+                        extra={
+                            "sim_s": world.t_ms / 1000,
+                            "of_s": duration_ms / 1000,
+                            "robot_deliveries": world.counters.robot_deliveries,
+                            "human_deliveries": world.counters.human_deliveries,
+                            "encounters": world.counters.encounters,
+                            "collisions": world.counters.collisions,
+                        },
+                    )
+            self._publish(events)
+        finally:
+            if self.recorder:
+                self.recorder.close()
+        self.ctx.log.info(
+            "finished",
+            extra={
+                "sim_s": world.t_ms / 1000,
+                **MessageToDict(world.counters, preserving_proto_field_name=True),
+            },
+        )
+        return 0
+
+    def _publish(self, events: list[pb.Event]) -> None:
+        bus, keys, world = self.ctx.bus, self.keys, self.world
+        self._snapshot = world.snapshot()
+        bus.publish(keys.robot_states(), self._snapshot.robots, self.state_qos)
+        bus.publish(keys.human_states(), self._snapshot.humans, self.state_qos)
+        for event in events:
+            bus.publish(keys.events(event.WhichOneof("kind") or "unknown"), event, self.event_qos)
+
+    def _apply_inputs(self) -> None:
+        world = self.world
+        with self._fleet_lock:
+            lost, self.fleet_lost = self.fleet_lost, False
+        if lost:
+            self.ctx.log.warning("fleet manager gone: every robot stops where it is")
+            world.stop_all_robots()
+        items = sorted(self.inbox.drain(), key=lambda item: item.key)  # stable per key
+        for item in items:
+            message = item.message
+            if isinstance(message, pb.TimedPlan):
+                world.apply_plan(message)
+            elif isinstance(message, pb.RobotCommand):
+                world.apply_command(message)
+            elif isinstance(message, pb.HumanInstruction):
+                world.apply_instruction(message)
+
+    def _await_acks(self, tick: pb.ClockTick) -> None:
+        sync = self.sync
+        while not self.ctx.stopping.is_set():
+            with sync.cond:
+                sync.cond.wait_for(lambda: not sync.missing(tick.tick), timeout=1.0)
+                missing = sync.missing(tick.tick)
+                if not missing:
+                    sync.acks = {k: v for k, v in sync.acks.items() if k > tick.tick}
+                    return
+            self.ctx.log.debug(
+                "re-sending tick", extra={"tick": tick.tick, "waiting_for": sorted(missing)}
+            )
+            self.ctx.bus.publish(self.keys.clock_tick(), tick, QoS.COMMAND)
+
+    def _wait_for_participants(self, names: list[str], timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        with self.sync.cond:
+            while not set(names) <= self.sync.participants:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = sorted(set(names) - self.sync.participants)
+                    raise SystemExit(f"sim: lockstep participants never came: {missing}")
+                self.sync.cond.wait(timeout=min(left, 0.5))
+        self.ctx.log.info("all participants registered", extra={"participants": sorted(names)})
