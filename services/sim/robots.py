@@ -278,12 +278,19 @@ class Robot:
         )
 
     def advance(
-        self, now_ms: int, dt_ms: int, vmax: float, accel: float, decel: float, may_depart: bool
+        self,
+        now_ms: int,
+        dt_ms: int,
+        vmax: float,
+        accel: float,
+        decel: float,
+        blocked: int | None = None,
     ) -> list[str]:
         """Move along the plan for one cycle ending at ``now_ms + dt_ms``; returns nodes reached.
 
-        ``may_depart`` is False when the robot must not leave its node this cycle (the next
-        node is blocked). Safety stops and actions are handled by the caller.
+        ``blocked`` is the index on the plan path of a node the robot must not drive into (an
+        obstacle there): it stops at the node before, or on the lane if already past it.
+        Safety stops and actions are handled by the caller.
         """
         plan = self.plan
         if plan is None:
@@ -300,10 +307,7 @@ class Robot:
             self._place()
             self.motion = pb.MOTION_STATE_MOVING if self.speed > 0 else pb.MOTION_STATE_STOPPED
             return []
-        at_node = self.s <= plan.node_s[self.k] + _EPS
         v_new = min(self.speed + accel * dt, vmax)
-        if at_node and not may_depart:
-            v_new = 0.0
         # Stop at the next hold point (a planned stop, an action, the end of the path).
         stop_cap = plan.node_s[-1]
         for j in range(self.k + 1, len(plan.node_ids)):
@@ -311,6 +315,11 @@ class Robot:
                 v_new = min(v_new, _stop_speed(plan.node_s[j] - self.s, decel, dt, self.speed))
                 stop_cap = plan.node_s[j]
                 break
+        if blocked is not None:
+            before = plan.node_s[blocked - 1]
+            stop_at = before if self.s <= before + _EPS else plan.node_s[blocked] - _EPS
+            v_new = min(v_new, _stop_speed(stop_at - self.s, decel, dt, self.speed))
+            stop_cap = min(stop_cap, stop_at)
         # Never early: wherever the plan enters a resource after this cycle, the robot must
         # still be able to be short of it then (a node: not reached; a lane: still on the node
         # the lane leaves). A resource entered during this cycle may be passed by no more than
@@ -357,7 +366,7 @@ class Robot:
         self.delay_ms = self.lateness_ms(t1)
         if self.speed > 0:
             self.motion = pb.MOTION_STATE_MOVING
-        elif at_node and not may_depart:
+        elif blocked is not None and not self.finished(t1):
             self.motion = pb.MOTION_STATE_BLOCKED
         elif self.finished(t1):
             self.motion = pb.MOTION_STATE_STOPPED

@@ -94,7 +94,7 @@ class Recorder:
                 "kind": "header",
                 "scenario": scenario.name,
                 "seed": scenario.seed,
-                "layout": world.layout.name,
+                "layout": scenario.layout,
                 "period_ms": world.config.period_ms,
                 "clock": clock,
                 "robots": sorted(world.robots),
@@ -143,11 +143,7 @@ class Recorder:
 
     def close(self) -> None:
         """Write the final counters and close the file."""
-        counters = MessageToDict(
-            self.world.counters,
-            preserving_proto_field_name=True,
-            always_print_fields_with_no_presence=True,
-        )
+        counters = self.world.counter_values()
         self._write({"kind": "end", "t": self.world.t_ms, "counters": counters})
         self.file.close()
 
@@ -296,7 +292,7 @@ class SimLoop:
             "finished",
             extra={
                 "sim_s": world.t_ms / 1000,
-                **MessageToDict(world.counters, preserving_proto_field_name=True),
+                **world.counter_values(),
             },
         )
         return 0

@@ -35,6 +35,7 @@ from services.sim.routes import HumanRoutes
 from services.sim.scenario import Scenario, rack_front
 
 ENCOUNTER_HYSTERESIS_M = 0.25
+_BLOCK_LOOKAHEAD_M = 3.0  # beyond braking distance at top speed
 
 
 @dataclass(frozen=True, slots=True)
@@ -332,8 +333,6 @@ class World:
         deviation = human.deviations.pop(0)
         target = deviation.targets[0]
         here = self.routes.nearest(human.base_x, human.base_y)
-        if here == target:
-            return
         human.deviating, human.deviation, human.deviation_target = True, deviation, target
         human.deviation_started_ms, human.changed_mind = self.t_ms, False
         self._walk_to(human, here, target)
@@ -355,12 +354,6 @@ class World:
     def _step_deviation(self, human: Human, dt: int) -> None:
         deviation = human.deviation
         assert deviation is not None
-        if human.linger_left_ms > 0:
-            human.stand()
-            human.linger_left_ms -= dt
-            if human.linger_left_ms <= 0:
-                self._end_deviation(human)
-            return
         if (
             not human.changed_mind
             and len(deviation.targets) > 1
@@ -368,9 +361,16 @@ class World:
         ):
             human.changed_mind = True
             human.deviation_target = deviation.targets[1]
-            here = self.routes.nearest(human.base_x, human.base_y)
-            if here != human.deviation_target:
-                self._walk_to(human, here, human.deviation_target)
+            human.linger_left_ms = 0
+            self._walk_to(
+                human, self.routes.nearest(human.base_x, human.base_y), human.deviation_target
+            )
+        if human.linger_left_ms > 0:
+            human.stand()
+            human.linger_left_ms -= dt
+            if human.linger_left_ms <= 0:
+                self._end_deviation(human)
+            return
         human.walk(dt / 1000)
         if not human.route:
             human.linger_left_ms = max(deviation.linger_ms, 1)
@@ -474,7 +474,7 @@ class World:
                     vmax,
                     limits.accel,
                     limits.decel,
-                    self._may_depart(robot, occupied),
+                    self._blocked_ahead(robot, occupied),
                 )
             self._at_station(robot, dt)
             after = robot.resource
@@ -484,24 +484,30 @@ class World:
             self._report_delay(robot)
         return touched
 
-    def _may_depart(self, robot: Robot, occupied: dict[str, str]) -> bool:
-        nxt = robot.next_node()
-        if nxt is None or is_lane(robot.resource):
-            return True
-        if nxt in occupied:
-            return False
-        if robot.carried_rack and nxt in self.rack_at:
-            key = (robot.id, nxt, robot.plan.plan_id if robot.plan else "")
-            if key not in self._violations:
-                self._violations.add(key)
-                self.counters.rack_violations += 1
-                self._event(
-                    rack_violation=pb.RackViolation(
-                        robot_id=robot.id, rack=self.rack_at[nxt], node=nxt
+    def _blocked_ahead(self, robot: Robot, occupied: dict[str, str]) -> int | None:
+        """Index (on the plan path) of the first node ahead the robot must not drive into: a
+        robot stands there (its obstacle sensor), or it is loaded and a rack stands there."""
+        plan = robot.plan
+        if plan is None or robot.halted:
+            return None
+        for j in range(robot.k + 1, len(plan.node_ids)):
+            if plan.node_s[j] - robot.s > _BLOCK_LOOKAHEAD_M:
+                return None
+            node = plan.node_ids[j]
+            if node in occupied:
+                return j
+            if robot.carried_rack and node in self.rack_at:
+                key = (robot.id, node, plan.plan_id)
+                if key not in self._violations:
+                    self._violations.add(key)
+                    self.counters.rack_violations += 1
+                    self._event(
+                        rack_violation=pb.RackViolation(
+                            robot_id=robot.id, rack=self.rack_at[node], node=node
+                        )
                     )
-                )
-            return False
-        return True
+                return j
+        return None
 
     def _do_action(self, robot: Robot, action: int, dt: int) -> None:
         plan = robot.plan

@@ -1,0 +1,66 @@
+"""A scripted stand-in for the fleet manager, run as ``python -m tests.integration.scripted_fleet``.
+
+It takes part in the lockstep clock as ``fleet-script``; at tick 5 it reads the world state
+(the late joiner's query), then sends robot ``r001`` a kinematically timed plan along the
+shortest path to ``--goal`` starting 300 ms after that tick, prints the plan as JSON, and
+keeps acknowledging ticks until the run ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import networkx as nx
+
+from services.common.bus import QoS
+from services.common.clock import LockstepParticipant
+from services.common.kinematics import timed_plan
+from services.common.layout import load_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.runtime import service_context
+from services.common.settings import ServiceSettings
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--connect", required=True)
+    parser.add_argument("--site", required=True)
+    parser.add_argument("--goal", required=True)
+    parser.add_argument("--until-ms", type=int, required=True)
+    args = parser.parse_args()
+    layout = load_layout("default")
+    settings = ServiceSettings(site=args.site, connect=[args.connect], instance="script")
+    with service_context("fleet", settings) as ctx:
+        participant = LockstepParticipant(ctx.bus, "fleet-script")
+        participant.start()
+        print(json.dumps({"ready": True}), flush=True)
+        while not ctx.stopping.is_set():
+            tick = participant.next_tick(timeout=0.5)
+            if tick is None:
+                continue
+            if tick.tick == 5:
+                replies = ctx.bus.query(ctx.keys.rpc("world_state"), pb.WorldSnapshot)
+                snapshot = replies[0].message
+                robot = next(r for r in snapshot.robots.robots if r.id == "r001")
+                path = nx.shortest_path(layout.robot_graph(), robot.node, args.goal, "length")
+                plan = timed_plan(
+                    layout,
+                    path,
+                    tick.sim_ms + 300,
+                    robot_id="r001",
+                    plan_id="scripted-1",
+                    hold_end_ms=5000,
+                )
+                ctx.bus.publish(ctx.keys.plan("r001"), plan, QoS.COMMAND)
+                steps = [[s.resource, s.enter_ms, s.exit_ms] for s in plan.steps]
+                print(json.dumps({"plan": steps}), flush=True)
+            participant.ack(tick)
+            if tick.sim_ms >= args.until_ms:
+                break
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

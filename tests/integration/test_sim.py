@@ -1,0 +1,93 @@
+"""The simulator over a real router: plans from another process, lockstep reproducibility."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import aisle_cmd, spawn, stop
+
+pytestmark = pytest.mark.integration
+
+GOAL = "n16_9"
+DURATION_S = 40
+
+
+def run_scripted(router: str, site: str, record: Path) -> tuple[list, list[dict]]:
+    """Run sim (lockstep) with the scripted fleet; returns the plan steps and record lines."""
+    script = spawn(
+        [
+            sys.executable,
+            "-m",
+            "tests.integration.scripted_fleet",
+            "--connect",
+            router,
+            "--site",
+            site,
+            "--goal",
+            GOAL,
+            "--until-ms",
+            str(DURATION_S * 1000 - 100),
+        ]
+    )
+    sim = spawn(
+        aisle_cmd(
+            "sim",
+            "--connect",
+            router,
+            "--site",
+            site,
+            "--clock",
+            "lockstep",
+            "--duration",
+            str(DURATION_S),
+            "--robots",
+            "3",
+            "--humans",
+            "0",
+            "--seed",
+            "3",
+            "--wait-for",
+            "fleet-script",
+            "--record",
+            str(record),
+        )
+    )
+    try:
+        sim_out, _ = sim.communicate(timeout=120)
+        assert sim.returncode == 0, sim_out
+    finally:
+        stop(sim)
+        script_out = stop(script)
+    plan_lines = [json.loads(x) for x in script_out.splitlines() if x.startswith('{"plan"')]
+    assert len(plan_lines) == 1, script_out
+    lines = [json.loads(x) for x in record.read_text().splitlines()]
+    return plan_lines[0]["plan"], lines
+
+
+def test_robot_arrives_where_and_when_its_plan_says_and_runs_are_identical(router, tmp_path):
+    plan, lines = run_scripted(router, "simrun1", tmp_path / "one.jsonl")
+    assert lines[0]["kind"] == "header" and lines[-1]["kind"] == "end"
+    enter = {}
+    for resource, enter_ms, _exit in plan:
+        enter.setdefault(resource, enter_ms)
+    first_seen: dict[str, int] = {}
+    for line in lines[1:-1]:
+        r001 = next(r for r in line["robots"] if r[0] == "r001")
+        first_seen.setdefault(r001[5], line["t"])
+    # Never early, on every resource of the plan.
+    for resource, t in first_seen.items():
+        if resource in enter and t > lines[1]["t"]:
+            assert t >= enter[resource], (resource, t, enter[resource])
+    goal_enter = plan[-1][1]
+    assert GOAL in first_seen, "the robot reached its goal"
+    assert goal_enter <= first_seen[GOAL] <= goal_enter + 300
+    end = lines[-1]["counters"]
+    assert end["collisions"] == 0 and end["plans_rejected"] == 0
+    # Same seed, same participant behaviour: byte-identical record on a fresh site.
+    _, again = run_scripted(router, "simrun2", tmp_path / "two.jsonl")
+    assert (tmp_path / "one.jsonl").read_bytes() == (tmp_path / "two.jsonl").read_bytes()
+    assert len(again) == len(lines)
