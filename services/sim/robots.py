@@ -259,7 +259,7 @@ class Robot:
     def lateness_ms(self, t_ms: int) -> int:
         """How late the robot is: time since it should have reached the next node of its plan."""
         plan = self.plan
-        if plan is None or self.k + 1 >= len(plan.node_ids):
+        if plan is None or self.halted or self.k + 1 >= len(plan.node_ids):
             return 0
         return max(0, t_ms - plan.steps[plan.node_steps[self.k + 1]].enter_ms)
 

@@ -121,7 +121,7 @@ class Recorder:
                         r.motion,
                         r.resource,
                         r.carried_rack,
-                        r.plan.plan_id if r.plan else "",
+                        r.plan_id,
                     ]
                     for r in world.robots.values()
                 ],
@@ -222,6 +222,7 @@ class SimLoop:
         return {"tick": int(self._snapshot.tick), **self.world.counter_values()}
 
     def _on_fleet(self, key: str, alive: bool) -> None:
+        self.ctx.log.info("fleet manager " + ("up" if alive else "gone"), extra={"key": key})
         with self._fleet_lock:
             if alive:
                 self.fleets.add(key)
@@ -299,6 +300,7 @@ class SimLoop:
 
     def _publish(self, events: list[pb.Event]) -> None:
         bus, keys, world = self.ctx.bus, self.keys, self.world
+        world.counters.bus_rejects = bus.stats.get("rejected")
         self._snapshot = world.snapshot()
         bus.publish(keys.robot_states(), self._snapshot.robots, self.state_qos)
         bus.publish(keys.human_states(), self._snapshot.humans, self.state_qos)

@@ -566,7 +566,7 @@ class World:
             self._event(
                 robot_delay=pb.RobotDelay(
                     robot_id=robot.id,
-                    plan_id=robot.plan.plan_id if robot.plan else "",
+                    plan_id=robot.plan_id,
                     delay_ms=robot.delay_ms,
                     reason=reason,
                 )
@@ -646,7 +646,7 @@ class World:
                     motion=robot.motion,  # type: ignore[arg-type]
                     node=robot.resource,
                     carried_rack=robot.carried_rack,
-                    plan_id=robot.plan.plan_id if robot.plan else "",
+                    plan_id=robot.plan_id,
                     plan_step=(robot.plan.node_steps[robot.k] if robot.plan else 0),
                     delay_ms=robot.delay_ms,
                     seq=self.tick,
