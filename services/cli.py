@@ -177,6 +177,10 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("map", help="the .map file")
     imp.add_argument("--out", required=True, help="layout JSON file to write")
     imp.set_defaults(func=_cmd_layout_import)
+    from services.sim.tools_cli import add_replay_parser, add_scenario_parser
+
+    add_replay_parser(commands)
+    add_scenario_parser(commands)
     return parser
 
 

@@ -21,7 +21,7 @@ import logging
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from enum import Enum
 from typing import Generic, TypeVar
@@ -39,6 +39,7 @@ log = logging.getLogger("aisle.bus")
 T = TypeVar("T")
 M = TypeVar("M", bound=Message)
 Accept = type[Message] | Iterable[type[Message]] | None
+_NO_ROUTE = object()
 
 
 class QoS(Enum):
@@ -253,12 +254,35 @@ class Bus:
         :class:`Inbox`. Malformed payloads, unexpected types and handler errors are logged
         (rate-limited), counted in :attr:`stats` and dropped.
         """
+        return self.subscribe_routes([(key, accept)], handler, key=key)
+
+    def subscribe_routes(
+        self,
+        routes: Sequence[tuple[str, Accept]],
+        handler: Callable[[Received[Message]], None],
+        *,
+        key: str | None = None,
+    ) -> zenoh.Subscriber:
+        """One subscriber for several key expressions, each with the types it accepts.
+
+        Each subscriber's callbacks run on their own thread, so messages on two subscribers
+        may be handled in either order even when one process sent them in order. Whatever
+        must keep its sending order (a lockstep participant's plans and its acknowledgement;
+        the simulator's states and its tick) goes through one ``subscribe_routes`` call: one
+        callback, one order. ``key`` is what is subscribed (default: the whole site); a sample
+        matching no route is ignored.
+        """
+        compiled = [(zenoh.KeyExpr(pattern), accept) for pattern, accept in routes]
 
         def on_sample(sample: zenoh.Sample) -> None:
-            key_str = str(sample.key_expr)
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            key_expr = sample.key_expr
+            accept = next((a for pattern, a in compiled if pattern.includes(key_expr)), _NO_ROUTE)
+            if accept is _NO_ROUTE:
+                return
+            key_str = str(key_expr)
             try:
-                if sample.kind != zenoh.SampleKind.PUT:
-                    return
                 message = codec.decode(sample.payload.to_bytes(), str(sample.encoding), accept)
             except CodecError as exc:
                 self._rejected(key_str, type(exc).__name__, exc)
@@ -273,7 +297,7 @@ class Bus:
                 self.stats.add("handler_errors")
                 log.exception("message handler failed", extra={"key": key_str})
 
-        subscriber = self.session.declare_subscriber(key, on_sample)
+        subscriber = self.session.declare_subscriber(key or self.keys.all(), on_sample)
         self._keep(subscriber)
         return subscriber
 

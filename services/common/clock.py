@@ -11,14 +11,19 @@ simulator has them all by the time the acknowledgement arrives.
 The simulator re-sends a tick it is still waiting on every second; :class:`LockstepParticipant`
 answers duplicates with an acknowledgement only, so that a participant that joined just as a
 tick went out cannot stall the clock.
+
+Lockstep runs are reproducible as long as the set of participants does not change during the
+run: a participant leaving (its token vanishing) is an event at a wall-clock moment.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
-from services.common.bus import Bus, Inbox, QoS, Received
+from google.protobuf.message import Message
+
+from services.common.bus import Accept, Bus, Inbox, QoS, Received
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 
 
@@ -54,35 +59,50 @@ class SimClock:
 class LockstepParticipant:
     """Take part in the lockstep clock as ``name``.
 
-    Call :meth:`start` once the service's other subscriptions exist. The service's loop calls
-    :meth:`next_tick` to get the next tick to work on, does that tick's work (publishing its
-    messages), then calls :meth:`ack`.
+    ``inputs`` are the (key expression, accepted types) the service consumes; they arrive on
+    the same subscriber as the ticks, so :meth:`next_tick` can hand over, with each tick,
+    exactly the messages that were published before it (the simulator publishes its states,
+    then the tick). Call :meth:`start` once, then loop: ``next_tick`` → work → :meth:`ack`.
+    The same loop works with the real-time clock (acknowledgements are then ignored).
     """
 
-    def __init__(self, bus: Bus, name: str) -> None:
+    def __init__(self, bus: Bus, name: str, inputs: Sequence[tuple[str, Accept]] = ()) -> None:
         self.bus = bus
         self.name = name
+        self.inputs = list(inputs)
         self.clock = SimClock()
-        self._ticks: Inbox[Received[pb.ClockTick]] = Inbox(maxlen=100_000)
+        self._inbox: Inbox[Received[Message]] = Inbox(maxlen=1_000_000)
+        self._pending: list[Received[Message]] = []
         self._acked = -1
 
     def start(self) -> None:
-        """Subscribe to ticks, then register (in this order: see the module docstring)."""
+        """Subscribe to ticks and inputs, then register (in this order: see the module doc)."""
         keys = self.bus.keys
-        self.bus.subscribe_inbox(keys.clock_tick(), pb.ClockTick, self._ticks)  # type: ignore[arg-type]
+        self.bus.subscribe_routes(
+            [(keys.clock_tick(), pb.ClockTick), *self.inputs], self._inbox.put
+        )
         self.bus.declare_alive(keys.clock_participant(self.name))
 
-    def next_tick(self, timeout: float | None = None) -> pb.ClockTick | None:
-        """The next new tick, or None after ``timeout``. Duplicates are acknowledged here."""
+    def next_tick(
+        self, timeout: float | None = None
+    ) -> tuple[pb.ClockTick, list[Received[Message]]] | None:
+        """The next new tick with the inputs received before it, or None after ``timeout``.
+
+        Duplicate ticks (re-sent by a waiting simulator) are acknowledged here.
+        """
         while True:
-            item = self._ticks.get(timeout)
+            item = self._inbox.get(timeout)
             if item is None:
                 return None
-            tick = item.message
-            if self.clock.update(tick):
-                return tick
-            if tick.tick <= self._acked:
-                self._send_ack(tick.tick)
+            message = item.message
+            if not isinstance(message, pb.ClockTick):
+                self._pending.append(item)
+                continue
+            if self.clock.update(message):
+                inputs, self._pending = self._pending, []
+                return message, inputs
+            if message.tick <= self._acked:
+                self._send_ack(message.tick)
 
     def ack(self, tick: pb.ClockTick) -> None:
         """Acknowledge ``tick``: everything this participant decided for it is published."""
@@ -91,19 +111,22 @@ class LockstepParticipant:
 
     def _send_ack(self, tick: int) -> None:
         keys = self.bus.keys
-        self.bus.publish(
-            keys.clock_ack(self.name), pb.TickAck(tick=tick, participant=self.name), QoS.COMMAND
-        )
+        ack = pb.TickAck(tick=tick, participant=self.name)
+        self.bus.publish(keys.clock_ack(self.name), ack, QoS.COMMAND)
 
 
 def run_participant(
-    bus: Bus, name: str, on_tick: Callable[[pb.ClockTick], None], stopping: threading.Event
+    bus: Bus,
+    name: str,
+    on_tick: Callable[[pb.ClockTick, list[Received[Message]]], None],
+    stopping: threading.Event,
+    inputs: Sequence[tuple[str, Accept]] = (),
 ) -> None:
-    """Loop: for each new tick call ``on_tick`` then acknowledge, until ``stopping`` is set."""
-    participant = LockstepParticipant(bus, name)
+    """Loop: for each new tick call ``on_tick(tick, inputs)`` then acknowledge, until stopped."""
+    participant = LockstepParticipant(bus, name, inputs)
     participant.start()
     while not stopping.is_set():
-        tick = participant.next_tick(timeout=0.2)
-        if tick is not None:
-            on_tick(tick)
-            participant.ack(tick)
+        step = participant.next_tick(timeout=0.2)
+        if step is not None:
+            on_tick(*step)
+            participant.ack(step[0])

@@ -16,8 +16,9 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.collections import LineCollection
+from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.lines import Line2D
+from matplotlib.patches import Rectangle
 
 from services.common.layout import Layout, NodeKind
 
@@ -175,3 +176,93 @@ def _label_points(ax: plt.Axes, layout: Layout, cell_pt: float) -> None:
             zorder=7,
             bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
         )
+
+
+def draw_layout(ax: plt.Axes, layout: Layout, *, faded: bool = False) -> list[Line2D]:
+    """Draw ``layout`` onto ``ax`` as the background of another plot; return legend handles.
+
+    Unlike :func:`render_layout`, the squares of racks, stations and other special nodes are
+    sized in data units (one grid cell), so they scale with whatever figure ``ax`` lives in;
+    road nodes are left out. ``faded`` lightens everything so that what is drawn on top (robot
+    and human trajectories) stands out. Sets equal aspect and limits one cell beyond the nodes.
+    """
+    pos = layout.positions()
+    index = layout.node_index
+    cell = _cell_size(layout)
+    alpha = 0.4 if faded else 1.0
+    if len(pos):
+        lo, hi = pos.min(axis=0) - cell, pos.max(axis=0) + cell
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+
+    def segments(pairs: list[tuple[str, str]]) -> np.ndarray:
+        rows = np.array([(index[a], index[b]) for a, b in pairs], dtype=np.intp).reshape(-1, 2)
+        return pos[rows]
+
+    lane_lw, human_lw = 0.5, 2.0
+    ax.add_collection(
+        LineCollection(
+            segments([(lane.a, lane.b) for lane in layout.lanes]),
+            colors="#b8b8b8",
+            linewidths=lane_lw,
+            alpha=alpha,
+            zorder=1,
+        )
+    )
+    ax.add_collection(
+        LineCollection(
+            segments(list(layout.human_edges)),
+            colors="#2ca02c",
+            linewidths=human_lw,
+            alpha=0.6 * alpha,
+            zorder=1,
+        )
+    )
+    handles = [
+        Line2D([], [], color="#b8b8b8", lw=1.5, alpha=alpha, label="robot lane"),
+        Line2D([], [], color="#2ca02c", lw=human_lw, alpha=0.6 * alpha, label="human walkway"),
+    ]
+    with_rack = {rack.node for rack in layout.racks.values()}
+    storage = [n.id for n in layout.nodes.values() if n.kind == NodeKind.STORAGE]
+    groups: dict[object, list[str]] = {
+        "rack": [n for n in storage if n in with_rack],
+        "storage": [n for n in storage if n not in with_rack],
+        NodeKind.QUEUE: [q for st in layout.stations.values() for q in st.queue],
+        NodeKind.STATION: [st.node for st in layout.stations.values()],
+        NodeKind.CHARGER: list(layout.chargers),
+        NodeKind.ENTRY: list(layout.entries),
+        "goal": list(layout.human_goals),
+    }
+    for key, ids in groups.items():
+        if not ids:
+            continue
+        label, face, edge, size, _z = _STYLE[key]
+        side = size * cell
+        squares = [
+            Rectangle((x - side / 2, y - side / 2), side, side)
+            for x, y in pos[[index[n] for n in ids]]
+        ]
+        ax.add_collection(
+            PatchCollection(
+                squares, facecolors=face, edgecolors=edge, linewidths=0.4, alpha=alpha, zorder=1
+            )
+        )
+        handle = _handle(f"{label} ({len(ids)})", face, edge, "s", 8)
+        handle.set_alpha(alpha)
+        handles.append(handle)
+    if len(layout.stations) <= _LABEL_LIMIT:
+        for station in layout.stations.values():
+            node = layout.nodes[station.node]
+            ax.text(
+                node.x,
+                node.y,
+                station.id,
+                ha="center",
+                va="center",
+                fontsize=6,
+                fontweight="bold",
+                color="#5a0f0f",
+                zorder=1,
+            )
+    return handles

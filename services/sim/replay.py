@@ -23,11 +23,12 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.animation import FuncAnimation, PillowWriter
+from matplotlib.animation import PillowWriter
 from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.colors import to_rgba
 from matplotlib.lines import Line2D
+from PIL import Image
 
 from services.common.errors import AisleError
 from services.common.layout import Layout
@@ -146,10 +147,13 @@ class Record:
         lo = 0 if t_from_s is None else int(np.searchsorted(t, t_from_s * 1000, "left"))
         hi = len(t) if t_to_s is None else int(np.searchsorted(t, t_to_s * 1000, "right"))
         if hi <= lo:
-            span = f"{t[0] / 1000:g}-{t[-1] / 1000:g} s" if len(t) else "no cycles"
-            raise RecordError(
-                f"{self.path}: no cycle between {t_from_s} s and {t_to_s} s (the run has {span})"
+            wanted = " and ".join(
+                f"{word} {value:g} s"
+                for word, value in (("from", t_from_s), ("up to", t_to_s))
+                if value is not None
             )
+            span = f"t = {t[0] / 1000:g}-{t[-1] / 1000:g} s" if len(t) else "no cycles"
+            raise RecordError(f"{self.path}: no cycle {wanted} (the record has {span})")
         window = slice(lo, hi)
         r, h = self.robots, self.humans
         return Record(
@@ -202,13 +206,18 @@ class Record:
             "events: " + (", ".join(f"{k} {v}" for k, v in sorted(kinds.items())) or "none")
         )
         deviating = self.humans.deviating
-        if deviating.size:
-            starts = int(
-                (np.diff(deviating.astype(np.int8), axis=0) == 1).sum() + deviating[0].sum()
-            )
-            seconds = float(deviating.sum()) * self.period_ms / 1000
-            lines.append(f"deviations: {starts} ({seconds:g} human-seconds off plan)")
+        seconds = float(deviating.sum()) * self.period_ms / 1000
+        lines.append(
+            f"deviations: {_deviation_count(deviating)} ({seconds:g} human-seconds off plan)"
+        )
         return "\n".join(lines)
+
+
+def _deviation_count(deviating: np.ndarray) -> int:
+    """How many stretches off plan a ``(T, H)`` deviating mask holds."""
+    if not deviating.size:
+        return 0
+    return int((np.diff(deviating.astype(np.int8), axis=0) == 1).sum() + deviating[0].sum())
 
 
 # --------------------------------------------------------------------------------- loading
@@ -286,14 +295,20 @@ class _Parser:
         h_num = np.full((n_h, 2), np.nan)
         h_flags = np.zeros((n_h, 2), dtype=np.int16)  # activity, deviating
         h_str = np.full((n_h, 2), "", dtype=object)
-        for i, row in self._rows(data, "robots", ROBOT_FIELDS, self.robot_index):
-            r_num[i] = _numbers(row[1:4])
-            r_motion[i] = _integer(row[4])
-            r_str[i] = _strings(row[5:8])
-        for j, row in self._rows(data, "humans", HUMAN_FIELDS, self.human_index):
-            h_num[j] = _numbers(row[1:3])
-            h_flags[j] = (_integer(row[3]), _flag(row[4]))
-            h_str[j] = _strings(row[5:7])
+        for i, row, where in self._rows(data, "robots", ROBOT_FIELDS, self.robot_index):
+            try:
+                r_num[i] = _numbers(row[1:4])
+                r_motion[i] = _integer(row[4])
+                r_str[i] = _strings(row[5:8])
+            except TypeError as exc:
+                raise self.error(f"{where}: {exc}") from exc
+        for j, row, where in self._rows(data, "humans", HUMAN_FIELDS, self.human_index):
+            try:
+                h_num[j] = _numbers(row[1:3])
+                h_flags[j] = (_integer(row[3]), _flag(row[4]))
+                h_str[j] = _strings(row[5:7])
+            except TypeError as exc:
+                raise self.error(f"{where}: {exc}") from exc
         frame = len(self.times)
         events = data.get("events", [])
         if not isinstance(events, list):
@@ -310,8 +325,8 @@ class _Parser:
 
     def _rows(
         self, data: dict[str, Any], key: str, fields: Sequence[str], index: dict[str, int]
-    ) -> list[tuple[int, list[Any]]]:
-        """The rows of ``data[key]`` with their column, each row checked."""
+    ) -> list[tuple[int, list[Any], str]]:
+        """The rows of ``data[key]`` with their column and name, each row's shape checked."""
         rows = data.get(key)
         if not isinstance(rows, list):
             raise self.error(f"cycle: {key!r} must be a list of rows")
@@ -322,7 +337,7 @@ class _Parser:
                 raise self.error(f"{where} must be a list [{', '.join(fields)}], got {row!r}")
             if row[0] not in index:
                 raise self.error(f"{where}: id {row[0]!r} is not in the header's {key!r}")
-            checked.append((index[row[0]], row))
+            checked.append((index[row[0]], row, where))
         return checked
 
     def _event(self, event: object, n: int, frame: int) -> RecordEvent:
@@ -421,14 +436,8 @@ def load_record(path: str | Path) -> Record:
     try:
         with path.open(encoding="utf-8") as lines:
             for lineno, line in enumerate(lines, start=1):
-                if not line.strip():
-                    continue
-                try:
+                if line.strip():
                     parser.feed(lineno, line)
-                except (TypeError, ValueError) as exc:
-                    if isinstance(exc, RecordError):
-                        raise
-                    raise parser.error(f"cycle: {exc}") from exc
     except OSError as exc:
         raise RecordError(f"{path}: cannot read record: {exc.strerror or exc}") from exc
     except UnicodeDecodeError as exc:
@@ -442,6 +451,11 @@ def load_record(path: str | Path) -> Record:
 def _robot_colours(n: int) -> list[tuple[float, ...]]:
     cmap = plt.get_cmap("tab20")
     return [cmap((2 * i) % 20 + (i // 10) % 2) for i in range(n)]  # strong shades first
+
+
+def _key(label: str, **style: Any) -> Line2D:
+    """A legend entry: an empty line with ``style``."""
+    return Line2D([], [], label=label, **style)
 
 
 def _human_colour(j: int) -> str:
@@ -471,14 +485,14 @@ def _event_points(record: Record, kind: str) -> tuple[np.ndarray, np.ndarray]:
             b = humans.get(event.data.get("human_id", ""))
             if a is None or b is None:
                 continue
-            pa, pb_ = record.robots.xy[k, a], record.humans.xy[k, b]
+            p, q = record.robots.xy[k, a], record.humans.xy[k, b]
         else:
             a = robots.get(event.data.get("robot_a", ""))
             b = robots.get(event.data.get("robot_b", ""))
             if a is None or b is None:
                 continue
-            pa, pb_ = record.robots.xy[k, a], record.robots.xy[k, b]
-        points.append((pa + pb_) / 2)
+            p, q = record.robots.xy[k, a], record.robots.xy[k, b]
+        points.append((p + q) / 2)
         times.append(record.t_ms[k])
     xy = np.array(points, dtype=float).reshape(-1, 2)
     keep = ~np.isnan(xy).any(axis=1)
@@ -493,15 +507,14 @@ def _deviation_targets(record: Record, layout: Layout) -> np.ndarray:
 
 
 def _deviation_spans(record: Record) -> list[tuple[float, float]]:
-    """Intervals (sim seconds) during which at least one worker deviated."""
+    """Intervals (sim seconds, of the cycles' ``t``) in which at least one worker deviated."""
     if not record.humans.deviating.size:
         return []
     any_dev = record.humans.deviating.any(axis=1).astype(np.int8)
     edges = np.diff(np.concatenate(([0], any_dev, [0])))
     starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
-    period = record.period_ms
-    t = record.t_ms
-    return [((t[a] - period) / 1000, t[b] / 1000) for a, b in zip(starts, ends, strict=True)]
+    t = record.t_ms / 1000
+    return [(t[a], t[b]) for a, b in zip(starts, ends, strict=True)]
 
 
 def _map_size(layout: Layout, max_width: float, min_width: float) -> tuple[float, float]:
@@ -547,11 +560,11 @@ def render_replay_png(
     for j, hid in enumerate(rec.humans.ids):
         xy = rec.humans.xy[:, j]
         colour = _human_colour(j)
-        ax.plot(*xy.T, color=colour, lw=3.2, alpha=0.85, solid_capstyle="round", zorder=4)
+        ax.plot(*xy.T, color=colour, lw=3.0, alpha=0.75, solid_capstyle="round", zorder=4)
         off = rec.humans.deviating[:, j]
         off = off | np.r_[off[1:], False] | np.r_[False, off[:-1]]  # join stretches to the line
         dev = np.where(off[:, None], xy, np.nan)
-        ax.plot(*dev.T, color=_DEVIATION, lw=2.4, ls=(0, (3, 2)), zorder=5)
+        ax.plot(*dev.T, color=_DEVIATION, lw=1.8, ls=(0, (4, 3)), zorder=5)
         last = xy[~np.isnan(xy).any(axis=1)]
         if len(last):
             ax.annotate(
@@ -574,28 +587,33 @@ def render_replay_png(
     ax.scatter(*collisions.T, marker="X", s=60, c=_COLLISION, edgecolors="white", lw=0.6, zorder=7)
     ax.scatter(*encounters.T, marker="*", s=190, c=_ENCOUNTER, edgecolors="black", lw=0.7, zorder=7)
 
-    n_dev = int(
-        (np.diff(rec.humans.deviating.astype(np.int8), axis=0) == 1).sum()
-        + rec.humans.deviating[0].sum()
-    )
+    n_robots, n_humans = len(rec.robots.ids), len(rec.humans.ids)
     handles = [
-        Line2D([], [], color=robot_colours[0] if robot_colours else "grey", lw=0.9,
-               label=f"robot trajectory ({len(rec.robots.ids)}, one colour each)"),
-        Line2D([], [], color=_human_colour(0), lw=3.2,
-               label=f"human trajectory ({len(rec.humans.ids)})"),
-        Line2D([], [], color=_DEVIATION, lw=2.4, ls=(0, (3, 2)),
-               label=f"human deviating ({n_dev}x)"),
-        Line2D([], [], ls="", marker="D", ms=8, mfc="none", mec=_DEVIATION, mew=2,
-               label=f"deviation target ({len(targets)})"),
-        Line2D([], [], ls="", marker="*", ms=14, mfc=_ENCOUNTER, mec="black",
-               label=f"encounter ({len(encounters)})"),
-        Line2D([], [], ls="", marker="X", ms=9, mfc=_COLLISION, mec="white",
-               label=f"collision ({len(collisions)})"),
+        _key(f"robot trajectory ({n_robots}, one colour each)", color=robot_colours[0], lw=1.0)
+        if robot_colours
+        else _key("no robots", color="grey"),
+        _key(f"human trajectory ({n_humans})", color=_human_colour(0), lw=3.0, alpha=0.75),
+        _key(
+            f"human deviating ({_deviation_count(rec.humans.deviating)}x)",
+            color=_DEVIATION,
+            lw=1.8,
+            ls=(0, (4, 3)),
+        ),
+        _key(
+            f"deviation target ({len(targets)})",
+            ls="",
+            marker="D",
+            ms=8,
+            mfc="none",
+            mec=_DEVIATION,
+            mew=2,
+        ),
+        _key(f"encounter ({len(encounters)})", ls="", marker="*", ms=14, mfc=_ENCOUNTER, mec="k"),
+        _key(f"collision ({len(collisions)})", ls="", marker="X", ms=9, mfc=_COLLISION, mec="w"),
         *handles,
-    ]  # fmt: skip
+    ]
     fig.legend(handles=handles, loc="outside right upper", fontsize=9)
-    t0 = (rec.t_ms[0] - rec.period_ms) / 1000
-    t1 = rec.t_ms[-1] / 1000
+    t0, t1 = rec.t_ms[0] / 1000, rec.t_ms[-1] / 1000
     head = rec.header
     ax.set_title(
         f"{head.get('scenario', 'run')} (seed {head.get('seed', '?')}) on layout "
@@ -615,7 +633,7 @@ def _draw_panel(panel: Axes, rec: Record, span: tuple[float, float]) -> None:
     for a, b in _deviation_spans(rec):
         panel.axvspan(a, b, color=_DEVIATION, alpha=0.12, lw=0)
     for kind, label, colour in _PANEL_SERIES:
-        times = np.array([e.sim_ms for e in rec.events_of(kind)], dtype=float) / 1000
+        times = np.array([rec.t_ms[e.frame] for e in rec.events_of(kind)], dtype=float) / 1000
         steps_t = np.concatenate(([span[0]], times, [span[1]]))
         steps_n = np.concatenate(([0], np.arange(1, len(times) + 1), [len(times)]))
         panel.step(
@@ -625,7 +643,9 @@ def _draw_panel(panel: Axes, rec: Record, span: tuple[float, float]) -> None:
     handles.append(
         plt.Rectangle((0, 0), 1, 1, color=_DEVIATION, alpha=0.12, label="a human deviates")
     )
-    panel.legend(handles=handles, loc="upper left", fontsize=8, ncol=len(handles))
+    panel.legend(
+        handles=handles, loc="lower left", bbox_to_anchor=(0, 1), fontsize=8, ncol=len(handles)
+    )
     panel.set_xlim(*span)
     panel.set_ylim(bottom=0)
     panel.set_xlabel("sim time [s]")
@@ -658,9 +678,10 @@ def render_replay_gif(
     t = rec.t_ms
     step_ms = speed * 1000 / fps
     span_ms = float(t[-1] - t[0])
-    n_frames = min(max_frames, math.floor(span_ms / step_ms) + 1)
-    if n_frames > 1:
-        step_ms = max(step_ms, span_ms / (n_frames - 1))
+    n_frames = math.floor(span_ms / step_ms) + 1
+    if n_frames > max_frames:  # too long for max_frames at this speed: play faster
+        n_frames = max_frames
+        step_ms = span_ms / max(1, n_frames - 1)
     rows = np.searchsorted(t, t[0] + np.arange(n_frames) * step_ms + 1e-6, "right") - 1
     map_w, map_h = _map_size(layout, max_width=10.0, min_width=7.0)
     fig = plt.figure(figsize=(map_w, map_h + 1.0), dpi=80, layout="constrained")
@@ -674,13 +695,40 @@ def render_replay_gif(
     )
     frames = _GifFrames(ax, rec, layout, step_ms, speed=step_ms * fps / 1000)
     fig.legend(handles=_gif_legend(), loc="outside lower center", ncol=4, fontsize=8)
-    animation = FuncAnimation(
-        fig, frames.draw, frames=np.clip(rows, 0, len(t) - 1), cache_frame_data=False
-    )
+    # Blitting: draw the static part once, then per frame restore it and draw the moving
+    # artists only (they are "animated", so the full draw leaves them out).
+    canvas = fig.canvas
+    canvas.draw()
+    fig.set_layout_engine("none")
+    background = canvas.copy_from_bbox(fig.bbox)  # type: ignore[attr-defined]
     out = Path(out)
-    animation.save(out, writer=PillowWriter(fps=fps))
+    writer = _CanvasGifWriter(fps=fps)
+    with writer.saving(fig, str(out), dpi=fig.dpi):
+        for row in np.clip(rows, 0, len(t) - 1):
+            canvas.restore_region(background)  # type: ignore[attr-defined]
+            for artist in frames.draw(int(row)):
+                ax.draw_artist(artist)
+            writer.grab_frame()
     plt.close(fig)
     return out
+
+
+class _CanvasGifWriter(PillowWriter):
+    """A PillowWriter taking each frame from the canvas as it was blitted.
+
+    PillowWriter's own ``grab_frame`` saves (so redraws) the whole figure for every frame;
+    this one copies the canvas buffer and quantises it to a palette image at once.
+    """
+
+    def grab_frame(self, **savefig_kwargs: Any) -> None:
+        """Append the canvas as it is now to the frames written by ``finish``."""
+        canvas = self.fig.canvas
+        image = Image.frombuffer(
+            "RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1
+        )
+        self._frames.append(
+            image.convert("RGB").quantize(colors=255, method=Image.Quantize.FASTOCTREE)
+        )
 
 
 class _GifFrames:
@@ -706,18 +754,26 @@ class _GifFrames:
             for kind, _label, _colour in _PANEL_SERIES
         }
         empty = np.empty((0, 2))
-        self.robot_trails = LineCollection([], lw=1.2, alpha=0.55, zorder=3)
-        self.human_trails = LineCollection([], lw=2.8, alpha=0.7, zorder=4)
-        self.to_target = LineCollection([], colors=_DEVIATION, lw=1.4, linestyles="--", zorder=4)
+        self.robot_trails = LineCollection([], lw=1.2, alpha=0.55, animated=True)
+        self.human_trails = LineCollection([], lw=2.8, alpha=0.7, animated=True)
+        self.to_target = LineCollection(
+            [], colors=_DEVIATION, lw=1.4, linestyles="--", animated=True
+        )
         for lines in (self.robot_trails, self.human_trails, self.to_target):
             ax.add_collection(lines)
-        self.robots = ax.scatter(*empty.T, s=45, zorder=5)
-        self.humans = ax.scatter(*empty.T, s=130, zorder=6)
+        self.robots = ax.scatter(*empty.T, s=45, animated=True)
+        self.humans = ax.scatter(*empty.T, s=130, animated=True)
         self.target_marks = ax.scatter(
-            *empty.T, marker="D", s=70, facecolors="none", edgecolors=_DEVIATION, lw=2, zorder=6
+            *empty.T,
+            marker="D",
+            s=70,
+            facecolors="none",
+            edgecolors=_DEVIATION,
+            lw=2,
+            animated=True,
         )
-        self.flash_encounters = ax.scatter(*empty.T, marker="*", edgecolors="black", zorder=7)
-        self.flash_collisions = ax.scatter(*empty.T, marker="X", edgecolors="white", zorder=7)
+        self.flash_encounters = ax.scatter(*empty.T, marker="*", edgecolors="black", animated=True)
+        self.flash_collisions = ax.scatter(*empty.T, marker="X", edgecolors="white", animated=True)
         self.clock = ax.text(
             0.01,
             0.99,
@@ -727,12 +783,12 @@ class _GifFrames:
             va="top",
             fontsize=9,
             family="monospace",
-            zorder=9,
+            animated=True,
             bbox={"boxstyle": "round,pad=0.3", "fc": "white", "ec": "#888888", "alpha": 0.9},
         )
 
     def draw(self, row: int) -> list[Any]:
-        """Update every artist to the state after cycle ``row``; returns them."""
+        """Update every artist to the state after cycle ``row``; returns them to be drawn."""
         rec = self.rec
         now = int(rec.t_ms[row])
         window = slice(max(0, row - self.trail), row + 1)
@@ -781,15 +837,15 @@ class _GifFrames:
             f"encounters {n['encounter']}  collisions {n['collision']}\n"
             f"deliveries: robots {n['rack_delivered']}, humans {n['human_task_done']}"
         )
-        return [
+        return [  # in drawing order
             self.robot_trails,
             self.human_trails,
             self.to_target,
+            self.target_marks,
             self.robots,
             self.humans,
-            self.target_marks,
-            self.flash_encounters,
             self.flash_collisions,
+            self.flash_encounters,
             self.clock,
         ]
 

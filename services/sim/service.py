@@ -148,27 +148,26 @@ class Recorder:
         self.file.close()
 
 
-class _Lockstep:
-    """The simulator's side of the lockstep clock: who takes part and who has acknowledged."""
+class _Participants:
+    """Who takes part in the lockstep clock (their liveliness tokens), thread-safe."""
 
-    def __init__(self) -> None:
-        self.cond = threading.Condition()
-        self.participants: set[str] = set()
-        self.acks: dict[int, set[str]] = {}
+    def __init__(self, wake: Inbox[Received]) -> None:
+        self._lock = threading.Lock()
+        self._names: set[str] = set()
+        self._wake = wake
 
     def on_token(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 1)[-1]
-        with self.cond:
-            (self.participants.add if alive else self.participants.discard)(name)
-            self.cond.notify_all()
+        with self._lock:
+            (self._names.add if alive else self._names.discard)(name)
+        self._wake.put(Received(key, pb.TickAck(tick=_MEMBERSHIP_CHANGED)))
 
-    def on_ack(self, item: Received[pb.TickAck]) -> None:
-        with self.cond:
-            self.acks.setdefault(item.message.tick, set()).add(item.message.participant)
-            self.cond.notify_all()
+    def names(self) -> set[str]:
+        with self._lock:
+            return set(self._names)
 
-    def missing(self, tick: int) -> set[str]:
-        return self.participants - self.acks.get(tick, set())
+
+_MEMBERSHIP_CHANGED = 2**64 - 1  # a pseudo acknowledgement that wakes the waiting loop
 
 
 def run_sim(settings: SimSettings) -> int:
@@ -198,7 +197,9 @@ class SimLoop:
         self.keys = ctx.keys
         self.lockstep = settings.clock == "lockstep"
         self.inbox: Inbox[Received] = Inbox(maxlen=100_000)
-        self.sync = _Lockstep()
+        self.participants = _Participants(self.inbox)
+        self.pending: list[Received] = []  # inputs received while waiting for acknowledgements
+        self.acks: dict[int, set[str]] = {}
         self.fleets: set[str] = set()
         self.fleet_lost = False
         self._fleet_lock = threading.Lock()
@@ -209,11 +210,18 @@ class SimLoop:
             Recorder(settings.record, world, scenario, settings.clock) if settings.record else None
         )
         bus, keys = ctx.bus, self.keys
-        bus.subscribe_inbox(keys.plan(), pb.TimedPlan, self.inbox)
-        bus.subscribe_inbox(keys.robot_command(), pb.RobotCommand, self.inbox)
-        bus.subscribe_inbox(keys.human_instruction(), pb.HumanInstruction, self.inbox)
-        bus.subscribe(keys.clock_ack(), pb.TickAck, self.sync.on_ack)  # type: ignore[arg-type]
-        bus.watch_alive(keys.clock_participant(), self.sync.on_token)
+        # One subscriber for every input, so that a participant's plans are always handled
+        # before the acknowledgement it sent after them (see Bus.subscribe_routes).
+        bus.subscribe_routes(
+            [
+                (keys.plan(), pb.TimedPlan),
+                (keys.robot_command(), pb.RobotCommand),
+                (keys.human_instruction(), pb.HumanInstruction),
+                (keys.clock_ack(), pb.TickAck),
+            ],
+            self.inbox.put,
+        )
+        bus.watch_alive(keys.clock_participant(), self.participants.on_token)
         bus.watch_alive(keys.alive("fleet"), self._on_fleet)
         bus.serve(keys.rpc("world_state"), lambda _params: self._snapshot)
         ctx.health_counters = self._health
@@ -314,8 +322,9 @@ class SimLoop:
         if lost:
             self.ctx.log.warning("fleet manager gone: every robot stops where it is")
             world.stop_all_robots()
-        items = sorted(self.inbox.drain(), key=lambda item: item.key)  # stable per key
-        for item in items:
+        self._sort_in(self.inbox.drain())
+        items, self.pending = self.pending, []
+        for item in sorted(items, key=lambda item: item.key):  # stable: per-key order kept
             message = item.message
             if isinstance(message, pb.TimedPlan):
                 world.apply_plan(message)
@@ -324,27 +333,43 @@ class SimLoop:
             elif isinstance(message, pb.HumanInstruction):
                 world.apply_instruction(message)
 
+    def _sort_in(self, items: list[Received]) -> None:
+        """Acknowledgements to the ack book, everything else to the pending inputs."""
+        for item in items:
+            if isinstance(item.message, pb.TickAck):
+                if item.message.tick != _MEMBERSHIP_CHANGED:
+                    self.acks.setdefault(item.message.tick, set()).add(item.message.participant)
+            else:
+                self.pending.append(item)
+
+    def _missing(self, tick: int) -> set[str]:
+        return self.participants.names() - self.acks.get(tick, set())
+
     def _await_acks(self, tick: pb.ClockTick) -> None:
-        sync = self.sync
+        last_send = time.monotonic()
         while not self.ctx.stopping.is_set():
-            with sync.cond:
-                sync.cond.wait_for(lambda: not sync.missing(tick.tick), timeout=1.0)
-                missing = sync.missing(tick.tick)
-                if not missing:
-                    sync.acks = {k: v for k, v in sync.acks.items() if k > tick.tick}
-                    return
-            self.ctx.log.debug(
-                "re-sending tick", extra={"tick": tick.tick, "waiting_for": sorted(missing)}
-            )
-            self.ctx.bus.publish(self.keys.clock_tick(), tick, QoS.COMMAND)
+            self._sort_in(self.inbox.drain())
+            missing = self._missing(tick.tick)
+            if not missing:
+                self.acks = {k: v for k, v in self.acks.items() if k > tick.tick}
+                return
+            item = self.inbox.get(timeout=0.2)
+            if item is not None:
+                self._sort_in([item])
+            if time.monotonic() - last_send > 1.0 and self._missing(tick.tick):
+                last_send = time.monotonic()
+                self.ctx.log.debug(
+                    "re-sending tick", extra={"tick": tick.tick, "waiting_for": sorted(missing)}
+                )
+                self.ctx.bus.publish(self.keys.clock_tick(), tick, QoS.COMMAND)
 
     def _wait_for_participants(self, names: list[str], timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
-        with self.sync.cond:
-            while not set(names) <= self.sync.participants:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    missing = sorted(set(names) - self.sync.participants)
-                    raise SystemExit(f"sim: lockstep participants never came: {missing}")
-                self.sync.cond.wait(timeout=min(left, 0.5))
+        while not set(names) <= self.participants.names():
+            if time.monotonic() > deadline:
+                missing = sorted(set(names) - self.participants.names())
+                raise SystemExit(f"sim: lockstep participants never came: {missing}")
+            item = self.inbox.get(timeout=0.2)
+            if item is not None:
+                self._sort_in([item])
         self.ctx.log.info("all participants registered", extra={"participants": sorted(names)})

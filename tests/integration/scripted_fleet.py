@@ -37,9 +37,10 @@ def main() -> int:
         participant.start()
         print(json.dumps({"ready": True}), flush=True)
         while not ctx.stopping.is_set():
-            tick = participant.next_tick(timeout=0.5)
-            if tick is None:
+            step = participant.next_tick(timeout=0.5)
+            if step is None:
                 continue
+            tick, _inputs = step
             if tick.tick == 5:
                 replies = ctx.bus.query(ctx.keys.rpc("world_state"), pb.WorldSnapshot)
                 snapshot = replies[0].message

@@ -30,7 +30,7 @@ def run_scripted(router: str, site: str, record: Path) -> tuple[list, list[dict]
             "--goal",
             GOAL,
             "--until-ms",
-            str(DURATION_S * 1000 - 100),
+            str(10 * DURATION_S * 1000),  # outlives the run: a leaving participant is an event,
         ]
     )
     sim = spawn(
