@@ -83,7 +83,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
         module = importlib.import_module(SERVICES[name])
         live_args: list[str] = list(getattr(module, "LIVE_ARGS", []))
         services.append(python_child(name, name, *common, *live_args))
-    lines = [f"aisle up: router on {args.listen}, site '{args.site}'"]
+    lines = [
+        f"aisle up: router on {args.listen}, site '{args.site}'; every key is under "
+        f"aisle/@v1/{args.site}/ (world state: aisle/@v1/{args.site}/@rpc/world_state)"
+    ]
     if not services:
         lines.append("aisle up: no services are built yet; only the router runs")
     if "gateway" in wanted:
