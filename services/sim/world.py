@@ -17,6 +17,12 @@ What it judges (the counters of every experiment):
   :mod:`services.common.resources`); counted once per pair and start of the overlap.
 * **Rack violation**: a plan drove a loaded robot at a node holding a rack. The robot refuses
   (it would hit the rack), reports it and waits.
+
+Robots carry obstacle sensors, as real ones do: a robot does not drive into a node ahead on
+its path where another robot stands or which another robot's lane leads into (it stops and
+reports itself blocked). The sensors watch only the robot's own path, so conflicts through
+geometry (a node beside the path closer than the footprint, a robot leaving a node another
+is approaching) are left to the planner and counted by the judge.
 """
 
 from __future__ import annotations
@@ -449,12 +455,17 @@ class World:
     def _step_robots(self, dt: int) -> dict[str, set[str]]:
         """Move every robot; returns the resources each one touched this cycle."""
         limits = self.layout.robot
-        occupied = {r.node: r.id for r in self.robots.values() if not is_lane(r.resource)}
+        # Nodes a robot's sensors see taken: where a robot stands, and both ends of a lane a
+        # robot is on (it is close to one of them).
+        occupied: dict[str, set[str]] = defaultdict(set)
+        for r in self.robots.values():
+            for node in self._near_nodes(r.resource):
+                occupied[node].add(r.id)
         touched: dict[str, set[str]] = {}
         for robot in self.robots.values():
             before = robot.resource
-            if before in occupied and occupied[before] == robot.id:
-                del occupied[before]
+            for node in self._near_nodes(before):
+                occupied[node].discard(robot.id)
             reached: list[str] = []
             if robot.safety_stopped:
                 robot.speed = 0.0
@@ -478,15 +489,19 @@ class World:
                 )
             self._at_station(robot, dt)
             after = robot.resource
-            if not is_lane(after):
-                occupied[after] = robot.id
+            for node in self._near_nodes(after):
+                occupied[node].add(robot.id)
             touched[robot.id] = {before, after, *reached}
             self._report_delay(robot)
         return touched
 
-    def _blocked_ahead(self, robot: Robot, occupied: dict[str, str]) -> int | None:
-        """Index (on the plan path) of the first node ahead the robot must not drive into: a
-        robot stands there (its obstacle sensor), or it is loaded and a rack stands there."""
+    def _near_nodes(self, resource: str) -> tuple[str, ...]:
+        return self.graph.ends[resource] if is_lane(resource) else (resource,)
+
+    def _blocked_ahead(self, robot: Robot, occupied: dict[str, set[str]]) -> int | None:
+        """Index (on the plan path) of the first node ahead the robot must not drive into:
+        another robot stands there or drives on a lane into it (the robot's obstacle sensor),
+        or the robot is loaded and a rack stands there."""
         plan = robot.plan
         if plan is None or robot.halted:
             return None
@@ -494,7 +509,7 @@ class World:
             if plan.node_s[j] - robot.s > _BLOCK_LOOKAHEAD_M:
                 return None
             node = plan.node_ids[j]
-            if node in occupied:
+            if occupied.get(node):
                 return j
             if robot.carried_rack and node in self.rack_at:
                 key = (robot.id, node, plan.plan_id)
@@ -645,6 +660,7 @@ class World:
                     mode=robot.mode,  # type: ignore[arg-type]
                     motion=robot.motion,  # type: ignore[arg-type]
                     node=robot.resource,
+                    heading_to=robot.heading_to or "",
                     carried_rack=robot.carried_rack,
                     plan_id=robot.plan_id,
                     plan_step=(robot.plan.node_steps[robot.k] if robot.plan else 0),

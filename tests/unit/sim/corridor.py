@@ -2,7 +2,8 @@
 
 Robot corridor ``a0 .. a9`` along y = 0 (1 m apart): ``a0`` and ``a1`` are chargers, ``a5`` a
 storage node holding rack ``R1``, ``a9`` station ``S1`` (2 s picks). A side lane ``a3 - b3``
-(y = 1) gives a second way onto ``a3`` for crossing tests. Human walkway ``h0 .. h9`` along
+(y = 1) gives a second way onto ``a3``; ``c7`` (reached from ``a6``) lies 0.6 m from ``a7``,
+closer than the robot footprint, so the two conflict. Human walkway ``h0 .. h9`` along
 y = ``human_y``.
 """
 
@@ -30,7 +31,12 @@ def corridor(human_y: float = 4.0, pick_time_s: float = 2.0) -> Layout:
         nodes[f"a{i}"] = Node(f"a{i}", float(i), 0.0, kinds.get(i, NodeKind.ROAD))
         nodes[f"h{i}"] = Node(f"h{i}", float(i), human_y, NodeKind.ROAD)
     nodes["b3"] = Node("b3", 3.0, 1.0, NodeKind.ROAD)
-    lanes = (*tuple(Lane(f"a{i}", f"a{i + 1}") for i in range(9)), Lane("a3", "b3"))
+    nodes["c7"] = Node("c7", 7.0, -0.6, NodeKind.ROAD)  # closer to a7 than the footprint
+    lanes = (
+        *tuple(Lane(f"a{i}", f"a{i + 1}") for i in range(9)),
+        Lane("a3", "b3"),
+        Lane("a6", "c7"),
+    )
     return Layout(
         name="corridor",
         nodes=nodes,

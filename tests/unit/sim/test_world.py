@@ -200,18 +200,32 @@ def test_region3_slows_the_robot():
 
 def test_collision_monitor_reports_a_deliberately_conflicting_pair():
     layout = corridor()
+    world = World(layout, scenario({"r1": "a0", "r2": "c7"}))
+    # r2 stands on c7, 0.6 m from a7: r1's plan drives through a7. The robots' sensors only
+    # watch the nodes on their own path, so it is the planner's job, and the judge sees it.
+    world.apply_plan(
+        timed_plan(layout, [f"a{i}" for i in range(10)], 0, robot_id="r1", plan_id="through")
+    )
+    events = step_until(world, 15_000)
+    collisions = [e.collision for e in events if e.HasField("collision")]
+    assert world.counters.collisions == 1, "counted once per pair and overlap"
+    assert {collisions[0].robot_a, collisions[0].robot_b} == {"r1", "r2"}
+    assert {collisions[0].resource_a, collisions[0].resource_b} & {"c7"}
+
+
+def test_robots_do_not_drive_into_each_other_head_on():
+    layout = corridor()
     world = World(layout, scenario({"r1": "a0", "r2": "a6"}))
-    # Head-on on the same corridor at the same time: they must meet on a3|a4 or so.
     world.apply_plan(
         timed_plan(layout, ["a0", "a1", "a2", "a3", "a4"], 0, robot_id="r1", plan_id="east")
     )
     world.apply_plan(
         timed_plan(layout, ["a6", "a5", "a4", "a3", "a2"], 0, robot_id="r2", plan_id="west")
     )
-    events = step_until(world, 10_000)
-    collisions = [e.collision for e in events if e.HasField("collision")]
-    assert world.counters.collisions >= 1
-    assert {collisions[0].robot_a, collisions[0].robot_b} == {"r1", "r2"}
+    step_until(world, 10_000)
+    robots = world.robots
+    assert robots["r2"].x - robots["r1"].x >= 1.0, "their sensors stop them"
+    assert pb.MOTION_STATE_BLOCKED in (robots["r1"].motion, robots["r2"].motion)
 
 
 def test_no_collision_for_robots_far_apart():

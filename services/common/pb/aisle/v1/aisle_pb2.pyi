@@ -192,7 +192,7 @@ class Pose2D(_message.Message):
     def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., theta: _Optional[float] = ...) -> None: ...
 
 class RobotState(_message.Message):
-    __slots__ = ("id", "pose", "speed", "mode", "motion", "node", "carried_rack", "plan_id", "plan_step", "delay_ms", "seq", "sim_ms")
+    __slots__ = ("id", "pose", "speed", "mode", "motion", "node", "carried_rack", "plan_id", "plan_step", "delay_ms", "seq", "sim_ms", "heading_to")
     ID_FIELD_NUMBER: _ClassVar[int]
     POSE_FIELD_NUMBER: _ClassVar[int]
     SPEED_FIELD_NUMBER: _ClassVar[int]
@@ -205,6 +205,7 @@ class RobotState(_message.Message):
     DELAY_MS_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     SIM_MS_FIELD_NUMBER: _ClassVar[int]
+    HEADING_TO_FIELD_NUMBER: _ClassVar[int]
     id: str
     pose: Pose2D
     speed: float
@@ -217,7 +218,8 @@ class RobotState(_message.Message):
     delay_ms: int
     seq: int
     sim_ms: int
-    def __init__(self, id: _Optional[str] = ..., pose: _Optional[_Union[Pose2D, _Mapping]] = ..., speed: _Optional[float] = ..., mode: _Optional[_Union[RobotMode, str]] = ..., motion: _Optional[_Union[MotionState, str]] = ..., node: _Optional[str] = ..., carried_rack: _Optional[str] = ..., plan_id: _Optional[str] = ..., plan_step: _Optional[int] = ..., delay_ms: _Optional[int] = ..., seq: _Optional[int] = ..., sim_ms: _Optional[int] = ...) -> None: ...
+    heading_to: str
+    def __init__(self, id: _Optional[str] = ..., pose: _Optional[_Union[Pose2D, _Mapping]] = ..., speed: _Optional[float] = ..., mode: _Optional[_Union[RobotMode, str]] = ..., motion: _Optional[_Union[MotionState, str]] = ..., node: _Optional[str] = ..., carried_rack: _Optional[str] = ..., plan_id: _Optional[str] = ..., plan_step: _Optional[int] = ..., delay_ms: _Optional[int] = ..., seq: _Optional[int] = ..., sim_ms: _Optional[int] = ..., heading_to: _Optional[str] = ...) -> None: ...
 
 class RobotStates(_message.Message):
     __slots__ = ("robots", "seq", "sim_ms")
@@ -464,6 +466,18 @@ class OrderStatus(_message.Message):
     seq: int
     sim_ms: int
     def __init__(self, order_id: _Optional[str] = ..., status: _Optional[_Union[OrderStatusCode, str]] = ..., robot_id: _Optional[str] = ..., rack: _Optional[str] = ..., station: _Optional[str] = ..., reason: _Optional[str] = ..., seq: _Optional[int] = ..., sim_ms: _Optional[int] = ...) -> None: ...
+
+class OrderList(_message.Message):
+    __slots__ = ("orders",)
+    ORDERS_FIELD_NUMBER: _ClassVar[int]
+    orders: _containers.RepeatedCompositeFieldContainer[Order]
+    def __init__(self, orders: _Optional[_Iterable[_Union[Order, _Mapping]]] = ...) -> None: ...
+
+class OrderStatusList(_message.Message):
+    __slots__ = ("statuses",)
+    STATUSES_FIELD_NUMBER: _ClassVar[int]
+    statuses: _containers.RepeatedCompositeFieldContainer[OrderStatus]
+    def __init__(self, statuses: _Optional[_Iterable[_Union[OrderStatus, _Mapping]]] = ...) -> None: ...
 
 class OrderCancel(_message.Message):
     __slots__ = ("order_id", "reason")
