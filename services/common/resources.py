@@ -18,11 +18,11 @@ Geometry and occupancy (the model the simulator judges and the planner plans aga
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from services.common.layout import Layout
 
@@ -39,29 +39,69 @@ def is_lane(resource: str) -> bool:
     return LANE_SEP in resource
 
 
-def _segment_distance(p: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray) -> float:
-    """Minimum distance between segments pq and rs (points when p == q)."""
+def _segment_distances(p: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Row-wise minimum distance between segments ``p[i] q[i]`` and ``r[i] s[i]``.
 
-    def point_segment(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        ab = b - a
-        denom = float(ab @ ab)
-        t = 0.0 if denom == 0.0 else min(1.0, max(0.0, float((x - a) @ ab) / denom))
-        return float(np.hypot(*(a + t * ab - x)))
-
-    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    if not (np.array_equal(p, q) or np.array_equal(r, s)):
-        d1, d2 = cross(r, s, p), cross(r, s, q)
-        d3, d4 = cross(p, q, r), cross(p, q, s)
-        if ((d1 > 0) != (d2 > 0)) and ((d3 > 0) != (d4 > 0)) and d1 * d2 < 0 and d3 * d4 < 0:
-            return 0.0  # proper crossing
-    return min(
-        point_segment(p, r, s),
-        point_segment(q, r, s),
-        point_segment(r, p, q),
-        point_segment(s, p, q),
+    All arguments are ``(n, 2)`` arrays; a segment whose ends are equal is a point. Two
+    segments that properly cross are 0 apart; otherwise the distance is the least of the four
+    end-point-to-segment distances.
+    """
+    crossing = ~(np.all(p == q, axis=1) | np.all(r == s, axis=1))
+    d1, d2 = _cross(r, s, p), _cross(r, s, q)
+    d3, d4 = _cross(p, q, r), _cross(p, q, s)
+    crossing &= ((d1 > 0) != (d2 > 0)) & ((d3 > 0) != (d4 > 0)) & (d1 * d2 < 0) & (d3 * d4 < 0)
+    nearest = np.minimum(
+        np.minimum(_point_segment(p, r, s), _point_segment(q, r, s)),
+        np.minimum(_point_segment(r, p, q), _point_segment(s, p, q)),
     )
+    return np.where(crossing, 0.0, nearest)
+
+
+def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise z component of ``(a - o) x (b - o)``."""
+    return (a[:, 0] - o[:, 0]) * (b[:, 1] - o[:, 1]) - (a[:, 1] - o[:, 1]) * (b[:, 0] - o[:, 0])
+
+
+def _point_segment(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise distance from point ``x`` to segment ``ab`` (a point when ``a == b``)."""
+    ab = b - a
+    ax = x - a
+    denom = ab[:, 0] * ab[:, 0] + ab[:, 1] * ab[:, 1]
+    dot = ax[:, 0] * ab[:, 0] + ax[:, 1] * ab[:, 1]
+    degenerate = denom == 0.0
+    t = np.clip(dot / np.where(degenerate, 1.0, denom), 0.0, 1.0)
+    t[degenerate] = 0.0
+    return np.hypot(a[:, 0] + t * ab[:, 0] - x[:, 0], a[:, 1] + t * ab[:, 1] - x[:, 1])
+
+
+def _candidate_pairs(p: np.ndarray, q: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``i < j`` of segments ``p q`` that may come closer than ``reach``.
+
+    A superset of the close pairs, found in two passes. Every segment is cut into pieces no
+    longer than ``piece``, and two segments are candidates when the centres of some of their
+    pieces are within ``reach + piece`` (the closest points lie on pieces at most ``piece / 2``
+    from their centres); the piece length follows the typical segment length, so the usual
+    short lanes stay whole. Then pairs whose bounding boxes are ``reach`` or more apart go.
+    """
+    n = len(p)
+    length = np.hypot(*(q - p).T)
+    lanes = length[length > 0]
+    piece = max(reach, float(np.median(lanes)) if len(lanes) else 0.0, 1e-3)
+    count = np.maximum(1, np.ceil(length / piece).astype(np.int64))
+    owner = np.repeat(np.arange(n), count)
+    first = np.cumsum(count) - count
+    fraction = (np.arange(len(owner)) - first[owner] + 0.5) / count[owner]
+    centres = p[owner] + fraction[:, None] * (q - p)[owner]
+    radius = (reach + piece) * (1 + 1e-9) + 1e-9
+    pairs = cKDTree(centres).query_pairs(radius, output_type="ndarray")
+    i, j = owner[pairs[:, 0]], owner[pairs[:, 1]]
+    keys = np.sort(np.minimum(i, j) * n + np.maximum(i, j))
+    keys = keys[(keys // n != keys % n) & np.r_[True, keys[1:] != keys[:-1]]]
+    i, j = keys // n, keys % n
+    lo, hi = np.minimum(p, q), np.maximum(p, q)
+    gap = np.maximum(0.0, np.maximum(lo[i] - hi[j], lo[j] - hi[i]))
+    near = np.hypot(gap[:, 0], gap[:, 1]) < reach
+    return i[near], j[near]
 
 
 @dataclass(slots=True)
@@ -110,37 +150,25 @@ class ResourceGraph:
         return resource in self.lengths
 
     def _compute_conflicts(self) -> dict[str, frozenset[str]]:
-        # Spatial hashing by bounding box keeps this near-linear on large imported maps.
-        cell = max(self.footprint, 1e-6)
-        buckets: dict[tuple[int, int], list[str]] = defaultdict(list)
-        boxes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        for rid in self.lengths:
-            p, q = self.shape(rid)
-            boxes[rid] = (p, q)
-            lo, hi = np.minimum(p, q), np.maximum(p, q)
-            for i in range(math.floor(lo[0] / cell), math.floor(hi[0] / cell) + 1):
-                for j in range(math.floor(lo[1] / cell), math.floor(hi[1] / cell) + 1):
-                    buckets[(i, j)].append(rid)
-        found: dict[str, set[str]] = {rid: set() for rid in self.lengths}
-        checked: set[tuple[str, str]] = set()
-        for (i, j), members in buckets.items():
-            near = [
-                other
-                for di in (-1, 0, 1)
-                for dj in (-1, 0, 1)
-                for other in buckets.get((i + di, j + dj), ())
-            ]
-            for a in members:
-                pa, qa = boxes[a]
-                for b in near:
-                    if a >= b or (a, b) in checked:
-                        continue
-                    checked.add((a, b))
-                    pb, qb = boxes[b]
-                    if _segment_distance(pa, qa, pb, qb) < self.footprint - 1e-9:
-                        found[a].add(b)
-                        found[b].add(a)
-        return {rid: frozenset(others) for rid, others in found.items()}
+        """Every resource's conflict set, as pairs closer than the footprint (see the module).
+
+        Vectorised: a k-d tree proposes the candidate pairs, :func:`_segment_distances` decides
+        them all at once. Near-linear, so the largest imported maps take a second or two.
+        """
+        ids = list(self.lengths)
+        nodes = self.layout.nodes
+        xy = {n: (node.x, node.y) for n, node in nodes.items()}
+        p = np.array([xy[self.ends[r][0]] if r in self.ends else xy[r] for r in ids], float)
+        q = np.array([xy[self.ends[r][1]] if r in self.ends else xy[r] for r in ids], float)
+        p, q = p.reshape(-1, 2), q.reshape(-1, 2)
+        a, b = _candidate_pairs(p, q, self.footprint)
+        close = _segment_distances(p[a], q[a], p[b], q[b]) < self.footprint - 1e-9
+        a, b = a[close], b[close]
+        src, dst = np.concatenate([a, b]), np.concatenate([b, a])
+        order = np.argsort(src, kind="stable")
+        bounds = np.searchsorted(src[order], np.arange(len(ids) + 1)).tolist()
+        others = [ids[k] for k in dst[order].tolist()]
+        return {rid: frozenset(others[bounds[k] : bounds[k + 1]]) for k, rid in enumerate(ids)}
 
     def in_conflict(self, a: str, b: str) -> bool:
         """Whether two robots on ``a`` and ``b`` could touch (true for ``a == b``)."""

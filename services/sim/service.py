@@ -16,6 +16,7 @@ when the last ``fleet`` liveliness token disappears (fail safe).
 
 from __future__ import annotations
 
+import gc
 import json
 import threading
 import time
@@ -174,6 +175,9 @@ def run_sim(settings: SimSettings) -> int:
     """Run the simulator service until the duration is reached or it is stopped."""
     with service_context("sim", settings) as ctx:
         world, scenario, _layout = build_world(settings)
+        # The layout and world are long-lived: keep them out of the cyclic collector's full
+        # passes, which otherwise cost 100+ ms cycles on large maps.
+        gc.freeze()
         ctx.log.info(
             "world ready",
             extra={
