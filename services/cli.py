@@ -20,7 +20,7 @@ from services.common.settings import DEFAULT_ROUTER, RouterSettings, ServiceSett
 
 # Services aisle can run: name -> module with add_arguments(parser) and run(args) -> int.
 # `aisle up` starts every one of them, in this order, after the router.
-SERVICES: dict[str, str] = {"sim": "services.sim.cli"}
+SERVICES: dict[str, str] = {"sim": "services.sim.cli", "fleet": "services.fleet.cli"}
 
 
 def add_bus_options(parser: argparse.ArgumentParser) -> None:

@@ -30,7 +30,7 @@ import zenoh
 from google.protobuf.message import Message
 
 from services.common import codec
-from services.common.errors import CodecError
+from services.common.errors import AisleError, CodecError
 from services.common.keys import Keys
 from services.common.settings import ServiceSettings
 
@@ -40,6 +40,10 @@ T = TypeVar("T")
 M = TypeVar("M", bound=Message)
 Accept = type[Message] | Iterable[type[Message]] | None
 _NO_ROUTE = object()
+
+
+class RequestFailed(AisleError):
+    """A request over the bus got no valid answer (timeout, error reply, bad reply)."""
 
 
 class QoS(Enum):
@@ -354,6 +358,62 @@ class Bus:
                 continue
             replies.append(Received(str(sample.key_expr), message))
         return replies
+
+    def request(self, key: str, message: Message, accept: Accept, timeout: float = 2.0) -> Message:
+        """Send ``message`` as a request to the one queryable on ``key``; return its reply.
+
+        Raises :class:`RequestFailed` when nobody answers within ``timeout``, when the
+        answer is an error, or when it does not decode as an accepted type.
+        """
+        payload, encoding = codec.encode(message)
+        replies = self.session.get(
+            key,
+            payload=payload,
+            encoding=zenoh.Encoding(encoding),
+            timeout=timeout,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        for reply in replies:
+            if reply.ok is None:
+                detail = reply.err.payload.to_bytes().decode(errors="replace") if reply.err else ""
+                raise RequestFailed(f"{key}: error reply: {detail}")
+            sample = reply.ok
+            try:
+                return codec.decode(sample.payload.to_bytes(), str(sample.encoding), accept)
+            except CodecError as exc:
+                self._rejected(str(sample.key_expr), type(exc).__name__, exc)
+                raise RequestFailed(f"{key}: bad reply: {exc}") from exc
+        raise RequestFailed(f"{key}: no reply within {timeout} s")
+
+    def serve_requests(self, key: str) -> zenoh.Queryable:
+        """A queryable whose requests the service's own loop takes with :meth:`next_request`
+        (so handling them never races the loop's state) and answers with :meth:`reply`."""
+        queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(1024))
+        self._keep(queryable)
+        return queryable
+
+    def next_request(
+        self, queryable: zenoh.Queryable, accept: Accept
+    ) -> tuple[zenoh.Query, Message] | None:
+        """The next pending request, decoded, or None. A malformed one is answered with an
+        error (and counted) and skipped."""
+        while True:
+            query = queryable.try_recv()
+            if query is None:
+                return None
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                encoding = str(query.encoding) if query.encoding is not None else ""
+                return query, codec.decode(payload, encoding, accept)
+            except CodecError as exc:
+                self._rejected(str(query.key_expr), type(exc).__name__, exc)
+                query.reply_err(f"bad request: {exc}".encode())
+
+    @staticmethod
+    def reply(query: zenoh.Query, message: Message) -> None:
+        """Answer a request taken with :meth:`next_request`."""
+        payload, encoding = codec.encode(message)
+        query.reply(query.key_expr, payload, encoding=zenoh.Encoding(encoding))
 
     # liveliness ---------------------------------------------------------------------------
     def declare_alive(self, key: str) -> zenoh.LivelinessToken:

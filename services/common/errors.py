@@ -9,7 +9,8 @@ Every error aisle raises on purpose derives from :class:`AisleError`, so a calle
     │   ├── DecodeError         bytes that are not a valid message of the tagged type
     │   └── UnexpectedMessage   a valid message of a type the receiver does not accept
     ├── LayoutError         an invalid warehouse layout (also a ValueError)
-    └── ConfigError         invalid settings or command-line options
+    ├── ConfigError         invalid settings or command-line options
+    └── RequestFailed       a request over the bus got no valid answer (in bus.py)
 """
 
 from __future__ import annotations

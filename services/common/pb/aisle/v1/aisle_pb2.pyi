@@ -503,6 +503,82 @@ class HumanAssignment(_message.Message):
     created_ms: int
     def __init__(self, id: _Optional[str] = ..., human_id: _Optional[str] = ..., kind: _Optional[_Union[AssignmentKind, str]] = ..., target: _Optional[str] = ..., dwell_s: _Optional[float] = ..., created_ms: _Optional[int] = ...) -> None: ...
 
+class FleetRequest(_message.Message):
+    __slots__ = ("request_id", "interrupt", "human_windows", "replan", "evade", "clear_human")
+    REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    INTERRUPT_FIELD_NUMBER: _ClassVar[int]
+    HUMAN_WINDOWS_FIELD_NUMBER: _ClassVar[int]
+    REPLAN_FIELD_NUMBER: _ClassVar[int]
+    EVADE_FIELD_NUMBER: _ClassVar[int]
+    CLEAR_HUMAN_FIELD_NUMBER: _ClassVar[int]
+    request_id: str
+    interrupt: InterruptRobots
+    human_windows: HumanWindows
+    replan: ReplanRobots
+    evade: EvadeHuman
+    clear_human: ClearHuman
+    def __init__(self, request_id: _Optional[str] = ..., interrupt: _Optional[_Union[InterruptRobots, _Mapping]] = ..., human_windows: _Optional[_Union[HumanWindows, _Mapping]] = ..., replan: _Optional[_Union[ReplanRobots, _Mapping]] = ..., evade: _Optional[_Union[EvadeHuman, _Mapping]] = ..., clear_human: _Optional[_Union[ClearHuman, _Mapping]] = ...) -> None: ...
+
+class InterruptRobots(_message.Message):
+    __slots__ = ("robot_ids", "all", "reason")
+    ROBOT_IDS_FIELD_NUMBER: _ClassVar[int]
+    ALL_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    robot_ids: _containers.RepeatedScalarFieldContainer[str]
+    all: bool
+    reason: str
+    def __init__(self, robot_ids: _Optional[_Iterable[str]] = ..., all: _Optional[bool] = ..., reason: _Optional[str] = ...) -> None: ...
+
+class HumanWindows(_message.Message):
+    __slots__ = ("human_id", "windows")
+    HUMAN_ID_FIELD_NUMBER: _ClassVar[int]
+    WINDOWS_FIELD_NUMBER: _ClassVar[int]
+    human_id: str
+    windows: _containers.RepeatedCompositeFieldContainer[PlanStep]
+    def __init__(self, human_id: _Optional[str] = ..., windows: _Optional[_Iterable[_Union[PlanStep, _Mapping]]] = ...) -> None: ...
+
+class ReplanRobots(_message.Message):
+    __slots__ = ("robot_ids", "all_held", "cause")
+    ROBOT_IDS_FIELD_NUMBER: _ClassVar[int]
+    ALL_HELD_FIELD_NUMBER: _ClassVar[int]
+    CAUSE_FIELD_NUMBER: _ClassVar[int]
+    robot_ids: _containers.RepeatedScalarFieldContainer[str]
+    all_held: bool
+    cause: ReplanCause
+    def __init__(self, robot_ids: _Optional[_Iterable[str]] = ..., all_held: _Optional[bool] = ..., cause: _Optional[_Union[ReplanCause, str]] = ...) -> None: ...
+
+class EvadeHuman(_message.Message):
+    __slots__ = ("human_id", "windows", "robot_ids")
+    HUMAN_ID_FIELD_NUMBER: _ClassVar[int]
+    WINDOWS_FIELD_NUMBER: _ClassVar[int]
+    ROBOT_IDS_FIELD_NUMBER: _ClassVar[int]
+    human_id: str
+    windows: _containers.RepeatedCompositeFieldContainer[PlanStep]
+    robot_ids: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, human_id: _Optional[str] = ..., windows: _Optional[_Iterable[_Union[PlanStep, _Mapping]]] = ..., robot_ids: _Optional[_Iterable[str]] = ...) -> None: ...
+
+class ClearHuman(_message.Message):
+    __slots__ = ("human_id",)
+    HUMAN_ID_FIELD_NUMBER: _ClassVar[int]
+    human_id: str
+    def __init__(self, human_id: _Optional[str] = ...) -> None: ...
+
+class FleetReply(_message.Message):
+    __slots__ = ("request_id", "ok", "error", "robot_ids", "failed", "sim_ms")
+    REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    OK_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
+    ROBOT_IDS_FIELD_NUMBER: _ClassVar[int]
+    FAILED_FIELD_NUMBER: _ClassVar[int]
+    SIM_MS_FIELD_NUMBER: _ClassVar[int]
+    request_id: str
+    ok: bool
+    error: str
+    robot_ids: _containers.RepeatedScalarFieldContainer[str]
+    failed: _containers.RepeatedScalarFieldContainer[str]
+    sim_ms: int
+    def __init__(self, request_id: _Optional[str] = ..., ok: _Optional[bool] = ..., error: _Optional[str] = ..., robot_ids: _Optional[_Iterable[str]] = ..., failed: _Optional[_Iterable[str]] = ..., sim_ms: _Optional[int] = ...) -> None: ...
+
 class RackDelivered(_message.Message):
     __slots__ = ("robot_id", "rack", "station", "order_id")
     ROBOT_ID_FIELD_NUMBER: _ClassVar[int]

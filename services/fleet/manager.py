@@ -1,0 +1,859 @@
+"""The fleet manager: orders to robot jobs, robots planned on one reservation table (pure).
+
+:class:`FleetManager` holds the only reservation table of the system (``ReservationTable``
+of :mod:`services.fleet.planner`) and the fleet's view of the world. It is driven once per
+cycle: :meth:`FleetManager.observe` with the simulator's robot states and events, then
+:meth:`FleetManager.step`, which returns what to publish (timed plans, order statuses,
+replan events). The bus adapter (:mod:`services.fleet.service`) only moves messages.
+
+Robot internal states (the paper's): ``IDLE`` at a charger without a job; ``BUSY`` with a
+job; ``FREE`` without a job, driving to a charger; ``INTERRUPTED`` must be replanned (by a
+human action, a delay, a lost plan); ``FAILED`` no plan was found, retried every
+``retry_ms``. ``DECOMMISSIONED`` robots get no work and keep their node reserved.
+
+Choices where the notes leave room:
+
+* **Assignment**: travel-cost greedy. Orders are taken by priority, then arrival; each goes
+  to the available robot (idle, or free and driving home) with the shortest reservation-free
+  driving distance to the rack (for a SKU, over every free rack holding it).
+* **When to replan** (each is published as a Replan event with its cause): a new phase of a
+  job (``NEW_JOB``); a robot more than ``delay_replan_ms`` late on its plan (``DELAY``, at
+  most once per ``delay_replan_ms``); a plan the simulator rejected or lost (``RESTART``);
+  a failed robot's retry (``FAILED_RETRY``); robots moved by the repair step of the planner
+  when planning another one (``NEW_JOB`` with a detail naming the robot it made room for).
+* **Goals are held, not forever**: a plan holds its goal for ``goal_hold_ms``; a robot that
+  is still standing there when fewer than ``hold_refresh_ms`` remain gets its hold extended.
+  Idle robots at chargers keep a rolling reservation of their charger.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from services.common.layout import Layout, NodeKind
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.resources import ResourceGraph, is_lane
+from services.fleet.jobs import Job, Phase
+from services.fleet.planner import (
+    NoPlan,
+    Plan,
+    PlannerConfig,
+    PlanRequest,
+    ReservationConflict,
+    ReservationTable,
+    to_timed_plan,
+)
+
+log = logging.getLogger("aisle.fleet")
+
+_EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
+
+
+def _human_owner(human_id: str) -> str:
+    return f"human:{human_id}"
+
+
+MODE = {
+    "idle": pb.ROBOT_MODE_IDLE,
+    "busy": pb.ROBOT_MODE_BUSY,
+    "free": pb.ROBOT_MODE_FREE,
+    "interrupted": pb.ROBOT_MODE_INTERRUPTED,
+    "failed": pb.ROBOT_MODE_FAILED,
+    "decommissioned": pb.ROBOT_MODE_DECOMMISSIONED,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class FleetConfig:
+    """Knobs of the fleet manager (ms)."""
+
+    lead_ms: int = 100  # a plan starts this long after the cycle it is made in
+    goal_hold_ms: int = 15_000
+    hold_refresh_ms: int = 6_000
+    delay_replan_ms: int = 2_000
+    retry_ms: int = 3_000
+    park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+
+@dataclass
+class RobotView:
+    """What the fleet knows of one robot."""
+
+    id: str
+    resource: str = ""
+    heading_to: str = ""  # on a lane: the node it drives towards
+    motion: int = pb.MOTION_STATE_UNSPECIFIED
+    carried_rack: str = ""
+    sim_plan_id: str = ""  # the plan the robot says it executes
+    delay_ms: int = 0
+    mode: str = "idle"
+    job: str = ""  # order id
+    plan_id: str = ""  # the last plan we sent
+    goal: str = ""
+    goal_action: int = pb.STEP_ACTION_HOLD
+    retry_at_ms: int = 0
+    last_delay_replan_ms: int = -(10**9)
+    safety_stopped: bool = False
+    held: bool = False  # interrupted by a human action: stays until told to replan
+    evading: bool = False  # driving to a node out of a human's way
+    seen: bool = False
+
+
+@dataclass
+class Outbox:
+    """What one cycle of the fleet manager produced."""
+
+    plans: list[pb.TimedPlan] = field(default_factory=list)
+    commands: list[pb.RobotCommand] = field(default_factory=list)
+    statuses: list[pb.OrderStatus] = field(default_factory=list)
+    events: list[pb.Event] = field(default_factory=list)
+
+
+class FleetManager:
+    """Orders, jobs, robots and the reservation table (see the module docstring)."""
+
+    def __init__(
+        self, layout: Layout, config: FleetConfig | None = None, graph: ResourceGraph | None = None
+    ) -> None:
+        self.layout = layout
+        self.config = config or FleetConfig()
+        self.graph = graph or ResourceGraph.from_layout(layout)
+        self.table = ReservationTable(self.graph, self.config.planner)
+        self.robots: dict[str, RobotView] = {}
+        self.jobs: dict[str, Job] = {}
+        self.queue: list[str] = []  # order ids waiting for a robot, in arrival order
+        self.rack_at: dict[str, str] = {r.node: r.id for r in layout.racks.values()}
+        self.rack_node: dict[str, str] = {r.id: r.node for r in layout.racks.values()}
+        self.busy_racks: set[str] = set()
+        self.storage_targets: set[str] = set()
+        self.storage_nodes = sorted(
+            n for n, node in layout.nodes.items() if node.kind == NodeKind.STORAGE
+        )
+        self.chargers = sorted(layout.chargers)
+        self.now_ms = 0
+        self.latencies_us: list[int] = []
+        self._plan_ids = itertools.count(1)
+        self._event_seq = itertools.count(1)
+        self._out = Outbox()
+        self._distance_cache: dict[str, dict[str, float]] = {}
+        self._adjacency = {
+            n: [(m, layout.lane_length(n, m)) for m in layout.neighbors(n)] for n in layout.nodes
+        }
+
+    # inputs -----------------------------------------------------------------------------
+    def sync_world(self, snapshot: pb.WorldSnapshot) -> None:
+        """Adopt the simulator's world state (at start, or after a restart of either).
+
+        Robots away from a charger are replanned (to a charger, or with their job once one
+        is assigned); a robot found carrying a rack first takes it back to storage (a
+        recovery job, not an order: nothing is published for it).
+        """
+        self.rack_at = {r.node: r.id for r in snapshot.racks if r.node}
+        self.rack_node = {r.id: r.node for r in snapshot.racks}
+        self.observe(snapshot.robots, [])
+        for view in self._robots():
+            if view.job:
+                continue
+            if view.carried_rack:
+                station = min(self.layout.stations)
+                job = Job(
+                    order=pb.Order(id=f"recover-{view.carried_rack}"),
+                    rack=view.carried_rack,
+                    station=station,
+                    robot=view.id,
+                    phase=Phase.RETURN,
+                    synthetic=True,
+                )
+                self.jobs[job.id] = job
+                self.busy_racks.add(job.rack)
+                view.job, view.mode = job.id, "interrupted"
+            elif view.resource not in self.layout.chargers:
+                view.mode = "interrupted"
+
+    def observe(self, states: pb.RobotStates, events: Iterable[pb.Event]) -> None:
+        """Take in the robots' states and the simulator's events of the last cycle."""
+        self.now_ms = max(self.now_ms, int(states.sim_ms))
+        for state in states.robots:
+            view = self.robots.get(state.id)
+            if view is None:
+                view = self.robots[state.id] = RobotView(state.id)
+            view.resource = state.node
+            view.heading_to = state.heading_to
+            view.motion = int(state.motion)
+            view.sim_plan_id = state.plan_id
+            view.delay_ms = int(state.delay_ms)
+            if view.carried_rack and not state.carried_rack and not is_lane(state.node):
+                self.rack_at[state.node] = view.carried_rack
+                self.rack_node[view.carried_rack] = state.node
+            if state.carried_rack and not view.carried_rack:
+                self.rack_at.pop(self.rack_node.get(state.carried_rack, ""), None)
+                self.rack_node[state.carried_rack] = ""
+            view.carried_rack = state.carried_rack
+            view.seen = True
+        for event in events:
+            kind = event.WhichOneof("kind")
+            if kind == "rack_delivered":
+                self._rack_delivered(event.rack_delivered.robot_id)
+            elif kind == "plan_rejected":
+                view = self.robots.get(event.plan_rejected.robot_id)
+                if view is not None and event.plan_rejected.plan_id == view.plan_id:
+                    log.warning(
+                        "plan rejected",
+                        extra={"robot": view.id, "reason": event.plan_rejected.reason},
+                    )
+                    self._interrupt(view)
+
+    def add_order(self, order: pb.Order) -> None:
+        """Accept an order (or fail it at once, with the reason, if it names unknown things)."""
+        if order.id in self.jobs:
+            return  # a retry of an order we have: idempotent
+        job = Job(order=pb.Order())
+        job.order.CopyFrom(order)
+        job.station = order.station
+        self.jobs[order.id] = job
+        problem = ""
+        if bool(order.rack) == bool(order.sku):
+            problem = "give exactly one of rack or sku"
+        elif order.rack and order.rack not in self.layout.racks:
+            problem = f"unknown rack {order.rack!r}"
+        elif order.sku and order.sku not in self.layout.sku_index():
+            problem = f"unknown sku {order.sku!r}"
+        elif order.station and order.station not in self.layout.stations:
+            problem = f"unknown station {order.station!r}"
+        if problem:
+            self._status(job, pb.ORDER_STATUS_CODE_FAILED, problem)
+            return
+        job.rack = order.rack
+        self._status(job, pb.ORDER_STATUS_CODE_QUEUED)
+        self.queue.append(order.id)
+
+    def cancel(self, order_id: str, reason: str = "cancelled") -> bool:
+        """Cancel an open order; a lifted rack still goes back to storage. False if unknown
+        or already finished."""
+        job = self.jobs.get(order_id)
+        if job is None or not job.open:
+            return False
+        job.cancelled = True
+        if job.phase == Phase.WAITING:
+            self.queue.remove(order_id)
+        elif job.phase == Phase.FETCH:
+            view = self.robots[job.robot]
+            self._finish_job(job, view)
+            self._go_home(view)
+        elif job.phase == Phase.DELIVER:
+            self._start_return(job, self.robots[job.robot])
+        self._status(job, pb.ORDER_STATUS_CODE_CANCELLED, reason)
+        return True
+
+    def decommission(self, robot_id: str) -> bool:
+        """Take a robot out of service; its job (if any) goes back to the queue."""
+        view = self.robots.get(robot_id)
+        if view is None:
+            return False
+        job = self.jobs.get(view.job)
+        if job is not None and job.phase == Phase.FETCH:
+            self._requeue(job, "robot decommissioned")
+        view.mode = "decommissioned"
+        self._park(view)
+        return True
+
+    def recommission(self, robot_id: str) -> bool:
+        """Put a decommissioned robot back into service."""
+        view = self.robots.get(robot_id)
+        if view is None or view.mode != "decommissioned":
+            return False
+        view.mode = "interrupted"
+        return True
+
+    # requests from the human-aware planner --------------------------------------------------
+    def handle(self, request: pb.FleetRequest) -> pb.FleetReply:
+        """Carry out one request of the human-aware planner; always returns a reply."""
+        reply = pb.FleetReply(request_id=request.request_id, ok=True, sim_ms=self.now_ms)
+        kind = request.WhichOneof("kind")
+        try:
+            if kind == "interrupt":
+                reply.robot_ids.extend(
+                    self.interrupt(
+                        list(request.interrupt.robot_ids),
+                        request.interrupt.all,
+                        request.interrupt.reason,
+                    )
+                )
+            elif kind == "human_windows":
+                windows = request.human_windows
+                reply.robot_ids.extend(self.set_human_windows(windows.human_id, windows.windows))
+            elif kind == "replan":
+                planned, failed = self.replan_robots(
+                    list(request.replan.robot_ids),
+                    request.replan.all_held,
+                    int(request.replan.cause) or pb.REPLAN_CAUSE_HUMAN_PLAN,
+                )
+                reply.robot_ids.extend(planned)
+                reply.failed.extend(failed)
+                reply.ok = not failed
+            elif kind == "evade":
+                evade = request.evade
+                planned, failed = self.evade(evade.human_id, evade.windows, list(evade.robot_ids))
+                reply.robot_ids.extend(planned)
+                reply.failed.extend(failed)
+                reply.ok = not failed
+            elif kind == "clear_human":
+                self.table.release(_human_owner(request.clear_human.human_id))
+            else:
+                reply.ok, reply.error = False, "empty request"
+        except KeyError as exc:
+            reply.ok, reply.error = False, f"unknown {exc}"
+        if not reply.ok and not reply.error:
+            reply.error = "no plan for " + ", ".join(reply.failed)
+        return reply
+
+    def interrupt(self, robot_ids: list[str], everyone: bool, reason: str) -> list[str]:
+        """Stop robots where they are and hold them until :meth:`replan_robots`."""
+        chosen = (
+            [v.id for v in self._robots() if v.mode != "decommissioned"]
+            if everyone
+            else (robot_ids)
+        )
+        for robot_id in chosen:
+            self.robots[robot_id].held = True
+        for robot_id in chosen:
+            view = self.robots[robot_id]
+            self._stand_firm(view, pb.REPLAN_CAUSE_HUMAN_PLAN)
+        return chosen
+
+    def set_human_windows(self, human_id: str, windows: Iterable[pb.PlanStep]) -> list[str]:
+        """Hard-block a human's windows (replacing the earlier ones); robots whose
+        reservations meet them are replanned around them (held robots wait to be told).
+        Returns the robots affected."""
+        owner = _human_owner(human_id)
+        self.table.release(owner)
+        spans = [(w.resource, int(w.enter_ms), int(w.exit_ms)) for w in windows]
+        affected: set[str] = set()
+        for resource, start, end in spans:
+            if resource not in self.graph:
+                raise KeyError(f"resource {resource!r}")
+            affected.update(self._owners_near(resource, start, end, exclude=owner))
+        for resource, start, end in spans:
+            self.table.block(owner, resource, start, end)
+        for robot_id in sorted(affected):
+            view = self.robots.get(robot_id)
+            if view is not None and not view.held:
+                self._plan_current(
+                    view, self.jobs.get(view.job), pb.REPLAN_CAUSE_HUMAN_PLAN, f"around {human_id}"
+                )
+        return sorted(affected)
+
+    def replan_robots(
+        self, robot_ids: list[str], all_held: bool, cause: int
+    ) -> tuple[list[str], list[str]]:
+        """Release held robots and plan their current phases; returns (planned, failed)."""
+        chosen = [v.id for v in self._robots() if v.held] if all_held else robot_ids
+        planned, failed = [], []
+        for robot_id in chosen:
+            view = self.robots[robot_id]
+            view.held = False
+            if self._plan_current(view, self.jobs.get(view.job), cause):
+                planned.append(robot_id)
+            else:
+                failed.append(robot_id)
+        return planned, failed
+
+    def evade(
+        self, human_id: str, windows: Iterable[pb.PlanStep], robot_ids: list[str]
+    ) -> tuple[list[str], list[str]]:
+        """The evasive manoeuvre: block the human's windows, then move each robot to the node
+        closest to its goal that does not conflict with them. All or nothing."""
+        owner = _human_owner(human_id)
+        spans = [(w.resource, int(w.enter_ms), int(w.exit_ms)) for w in windows]
+        touched = {r for r, _s, _e in spans}
+        near = touched | {c for r in touched for c in self.graph.conflicts.get(r, ())}
+        if not robot_ids:
+            robot_ids = sorted({o for r, a, b in spans for o in self._owners_near(r, a, b, owner)})
+        saved = {rid: self.table.plans.get(rid) for rid in robot_ids}
+        saved_out = len(self._out.plans), len(self._out.events)
+        saved_views = {
+            rid: (self.robots[rid].plan_id, self.robots[rid].goal, self.robots[rid].goal_action)
+            for rid in robot_ids
+        }
+        self.table.release(owner)
+        for resource, start, end in spans:
+            self.table.block(owner, resource, start, end)
+        planned, failed = [], []
+        for robot_id in robot_ids:
+            view = self.robots[robot_id]
+            if self._evade_one(view, near):
+                planned.append(robot_id)
+            else:
+                failed.append(robot_id)
+        if failed:  # roll back: nobody moves, the human's windows go too
+            self.table.release(owner)
+            for robot_id, plan in saved.items():
+                self.table.release(robot_id)
+                if plan is not None:
+                    self.table.reserve(plan)
+                view = self.robots[robot_id]
+                view.plan_id, view.goal, view.goal_action = saved_views[robot_id]
+                view.evading = False
+            del self._out.plans[saved_out[0] :]
+            del self._out.events[saved_out[1] :]
+            return [], failed
+        for robot_id in planned:
+            self.robots[robot_id].held = False
+        return planned, []
+
+    def _evade_one(self, view: RobotView, near: set[str]) -> bool:
+        request = self._request(view, self.jobs.get(view.job))
+        if request is None:
+            return False
+        distances = self._distances_to(request.goal)
+        candidates = sorted(
+            (
+                n
+                for n in self.layout.nodes
+                if (n not in near and n not in self.rack_at)
+                or (n not in near and not view.carried_rack)
+            ),
+            key=lambda n: (distances.get(n, float("inf")), n),
+        )
+        for goal in candidates[:_EVASION_CANDIDATES]:
+            attempt = PlanRequest(
+                owner=view.id,
+                start=request.start,
+                heading_to=request.heading_to,
+                goal=goal,
+                start_ms=request.start_ms,
+                goal_hold_ms=self.config.goal_hold_ms,
+                carrying=request.carrying,
+                loaded_forbidden=request.loaded_forbidden - {goal},
+                max_expansions=20_000,
+            )
+            try:
+                plan = self.table.submit(attempt, now_ms=self.now_ms, repair=False)
+            except NoPlan:
+                continue
+            view.evading = True
+            self._send(
+                view,
+                plan,
+                pb.REPLAN_CAUSE_EVASION,
+                f"out of the way, to {goal}",
+                0,
+                self.jobs.get(view.job),
+            )
+            return True
+        return False
+
+    # the cycle ----------------------------------------------------------------------------
+    def step(self, now_ms: int) -> Outbox:
+        """Advance the jobs and plans at sim time ``now_ms``; returns what to publish."""
+        self.now_ms = now_ms
+        self.table.prune(now_ms - 10_000)
+        for view in self._robots():
+            self._progress(view)
+        self._assign()
+        for view in self._robots():
+            self._keep_reserved(view)
+        out, self._out = self._out, Outbox()
+        # A robot stopped and replanned in one cycle needs only the new plan (which replaces
+        # the old one); the stop would otherwise be applied after it and cancel it.
+        planned = {plan.robot_id for plan in out.plans}
+        out.commands = [c for c in out.commands if c.robot_id not in planned]
+        return out
+
+    def _robots(self) -> list[RobotView]:
+        return [self.robots[r] for r in sorted(self.robots) if self.robots[r].seen]
+
+    def _progress(self, view: RobotView) -> None:
+        """Move a robot's job or state on when its current plan is done, late, or lost."""
+        job = self.jobs.get(view.job)
+        if view.mode == "decommissioned" or view.held:
+            return
+        if view.evading:
+            if view.resource == view.goal and view.sim_plan_id == view.plan_id:
+                view.evading = False
+                self._plan_current(view, job, pb.REPLAN_CAUSE_EVASION, "out of the way")
+            return
+        if view.mode in ("failed", "interrupted"):
+            if view.mode == "failed" and self.now_ms < view.retry_at_ms:
+                return
+            cause = (
+                pb.REPLAN_CAUSE_FAILED_RETRY if view.mode == "failed" else (pb.REPLAN_CAUSE_RESTART)
+            )
+            self._plan_current(view, job, cause)
+            return
+        arrived = view.resource == view.goal and view.sim_plan_id == view.plan_id
+        if job is not None and job.phase == Phase.FETCH and arrived and view.carried_rack:
+            job.phase = Phase.DELIVER
+            self._status(job, pb.ORDER_STATUS_CODE_DELIVERING)
+            self._plan_current(view, job, pb.REPLAN_CAUSE_NEW_JOB)
+            return
+        if (
+            job is not None
+            and job.phase == Phase.DELIVER
+            and arrived
+            and (job.status != pb.ORDER_STATUS_CODE_AT_STATION)
+        ):
+            self._status(job, pb.ORDER_STATUS_CODE_AT_STATION)
+        if job is not None and job.phase == Phase.RETURN and arrived and not view.carried_rack:
+            self._finish_job(job, view)
+            if not job.cancelled:
+                self._status(job, pb.ORDER_STATUS_CODE_DONE)
+            self._go_home(view)
+            return
+        if view.mode == "free" and arrived and view.goal in self.layout.chargers:
+            view.mode = "idle"
+        if (
+            view.plan_id
+            and view.sim_plan_id != view.plan_id
+            and view.motion in (pb.MOTION_STATE_STOPPED,)
+            and not arrived
+        ):
+            self._interrupt(view)  # our plan is gone (stopped by someone, rejected)
+            return
+        if view.motion == pb.MOTION_STATE_SAFETY_STOP:
+            if not view.safety_stopped:
+                # It stays where it is while the worker is close: hold that, move the others.
+                view.safety_stopped = True
+                self._stand_firm(view, pb.REPLAN_CAUSE_SAFETY_REGION)
+            return
+        if view.safety_stopped:
+            view.safety_stopped = False
+            self._plan_current(view, job, pb.REPLAN_CAUSE_SAFETY_REGION, "safety stop released")
+            return
+        if (
+            view.delay_ms >= self.config.delay_replan_ms
+            and self.now_ms - view.last_delay_replan_ms >= self.config.delay_replan_ms
+        ):
+            view.last_delay_replan_ms = self.now_ms
+            self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
+            self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail=f"{view.delay_ms} ms late")
+
+    def _assign(self) -> None:
+        """Travel-cost greedy: each queued order to the nearest available robot."""
+        if not self.queue:
+            return
+        available = [
+            v
+            for v in self._robots()
+            if v.mode in ("idle", "free")
+            and not v.job
+            and not is_lane(v.resource)
+            and not v.carried_rack
+        ]
+        orders = sorted(
+            self.queue,
+            key=lambda oid: (-self.jobs[oid].order.priority, self.jobs[oid].order.created_ms),
+        )
+        for order_id in orders:
+            if not available:
+                return
+            job = self.jobs[order_id]
+            racks = (
+                [job.order.rack] if job.order.rack else list(self.layout.sku_index()[job.order.sku])
+            )
+            racks = [r for r in racks if r not in self.busy_racks and self.rack_node.get(r)]
+            best: tuple[float, str, RobotView] | None = None
+            for rack in racks:
+                distances = self._distances_to(self.rack_node[rack])
+                for view in available:
+                    d = distances.get(view.resource, float("inf"))
+                    if best is None or (d, rack, view.id) < (best[0], best[1], best[2].id):
+                        best = (d, rack, view)
+            if best is None or best[0] == float("inf"):
+                continue
+            _d, rack, view = best
+            available.remove(view)
+            self.queue.remove(order_id)
+            job.rack, job.robot, job.phase = rack, view.id, Phase.FETCH
+            job.station = job.order.station or self._least_loaded_station()
+            self.busy_racks.add(rack)
+            view.job, view.mode = order_id, "busy"
+            self._status(job, pb.ORDER_STATUS_CODE_ASSIGNED)
+            if self._plan_current(view, job, pb.REPLAN_CAUSE_NEW_JOB):
+                self._status(job, pb.ORDER_STATUS_CODE_FETCHING)
+
+    # planning ---------------------------------------------------------------------------
+    def _request(self, view: RobotView, job: Job | None) -> PlanRequest | None:
+        """The plan request for the robot's current phase, from where it is now."""
+        start_ms = self.now_ms + self.config.lead_ms
+        start, heading_to = view.resource, None
+        if is_lane(start):
+            heading_to = self._heading_to(view)
+            if heading_to is None:
+                return None
+        carrying = bool(view.carried_rack)
+        forbidden = frozenset(self.rack_at) if carrying else frozenset()
+        hold = self.config.goal_hold_ms
+        if job is None or job.phase == Phase.DONE:
+            goal = self._charger_for(view)
+            action = pb.STEP_ACTION_HOLD
+            hold = self.config.park_ms
+        elif job.phase == Phase.FETCH:
+            goal, action = self.rack_node[job.rack], pb.STEP_ACTION_LIFT
+            if carrying:
+                return None
+        elif job.phase == Phase.DELIVER:
+            station = self.layout.stations[job.station]
+            goal, action = station.node, pb.STEP_ACTION_HOLD
+            hold = int(station.pick_time_s * 1000) + self.config.goal_hold_ms
+        else:
+            if not job.storage:
+                job.storage = self._free_storage(self.layout.stations[job.station].node)
+                self.storage_targets.add(job.storage)
+            goal, action = job.storage, pb.STEP_ACTION_SET_DOWN
+        return PlanRequest(
+            owner=view.id,
+            start=start,
+            heading_to=heading_to,
+            goal=goal,
+            start_ms=start_ms,
+            goal_action=action,
+            goal_hold_ms=hold,
+            carrying=carrying,
+            loaded_forbidden=forbidden - {goal},
+        )
+
+    def _plan_current(self, view: RobotView, job: Job | None, cause: int, detail: str = "") -> bool:
+        """Plan the robot's current phase and queue the plan; False (robot failed) if none."""
+        request = self._request(view, job)
+        if request is None:
+            return False
+        before = dict(self.table.plans)
+        protected = {v.id for v in self._robots() if is_lane(v.resource) or v.id == view.id}
+        started = time.perf_counter()
+        try:
+            plan = self.table.submit(request, protected=protected, now_ms=self.now_ms)
+        except NoPlan as exc:
+            self._failed(view, exc.reason)
+            return False
+        latency_us = int((time.perf_counter() - started) * 1e6)
+        self.latencies_us.append(latency_us)
+        view.mode = "busy" if job is not None and job.phase != Phase.DONE else "free"
+        self._send(view, plan, cause, detail, latency_us, job)
+        for owner, moved in self.table.plans.items():
+            if owner != view.id and before.get(owner) is not moved and owner in self.robots:
+                other = self.robots[owner]
+                self._send(
+                    other,
+                    moved,
+                    pb.REPLAN_CAUSE_NEW_JOB,
+                    f"room for {view.id}",
+                    0,
+                    self.jobs.get(other.job),
+                )
+        return True
+
+    def _send(
+        self,
+        view: RobotView,
+        plan: Plan,
+        cause: int,
+        detail: str,
+        latency_us: int,
+        job: Job | None,
+    ) -> None:
+        view.plan_id = f"{view.id}-{next(self._plan_ids)}"
+        view.goal = plan.request.goal
+        view.goal_action = plan.request.goal_action
+        self._out.plans.append(
+            to_timed_plan(
+                plan, plan_id=view.plan_id, job_id=job.id if job else "", created_ms=self.now_ms
+            )
+        )
+        self._event(
+            replan=pb.Replan(
+                robot_id=view.id,
+                cause=cause,
+                detail=detail,  # type: ignore[arg-type]
+                latency_us=latency_us,
+            )
+        )
+
+    def _failed(self, view: RobotView, reason: str) -> None:
+        view.mode = "failed"
+        view.retry_at_ms = self.now_ms + self.config.retry_ms
+        log.info("no plan", extra={"robot": view.id, "reason": reason})
+        self._park(view)
+
+    def _interrupt(self, view: RobotView) -> None:
+        view.mode = "interrupted"
+        view.plan_id = ""
+        self._park(view)
+
+    def _park(self, view: RobotView) -> None:
+        """Keep the node a robot stands on reserved (it is not going anywhere now)."""
+        if is_lane(view.resource) or not view.resource:
+            return
+        try:
+            self.table.park(view.id, view.resource, self.now_ms, self.now_ms + self.config.park_ms)
+        except ReservationConflict as exc:
+            log.warning(
+                "cannot reserve where a robot stands",
+                extra={"robot": view.id, "node": view.resource, "detail": str(exc)},
+            )
+
+    def _stand_firm(self, view: RobotView, cause: int) -> None:
+        """The robot stays where it physically is for now: stop it, reserve its resource,
+        and replan every robot whose reservations run through (or next to) it."""
+        resource = view.resource
+        if not resource:
+            return
+        start, end = self.now_ms, self.now_ms + self.config.park_ms
+        victims = [
+            owner
+            for owner in self._owners_near(resource, start, end, exclude=view.id)
+            if not self.robots.get(owner, view).held
+        ]
+        for owner in victims:
+            self.table.release(owner)
+        self.table.release(view.id)
+        try:
+            self.table.park(view.id, resource, start, end)
+        except ReservationConflict as exc:
+            log.warning(
+                "cannot hold a stopped robot's place",
+                extra={"robot": view.id, "resource": resource, "detail": str(exc)},
+            )
+        self._out.commands.append(
+            pb.RobotCommand(
+                robot_id=view.id,
+                kind=pb.ROBOT_COMMAND_KIND_INTERRUPT,
+                reason=pb.ReplanCause.Name(cause),
+                sim_ms=self.now_ms,
+            )
+        )
+        view.plan_id = ""
+        for owner in victims:
+            other = self.robots.get(owner)
+            if other is not None:
+                self._plan_current(
+                    other, self.jobs.get(other.job), cause, f"around {view.id} at {resource}"
+                )
+
+    def _owners_near(self, resource: str, start: int, end: int, exclude: str) -> list[str]:
+        """Owners with a reservation on ``resource`` or a conflicting one in [start, end)."""
+        near = {resource, *self.graph.conflicts.get(resource, ())}
+        margin = self.config.planner.margin_ms
+        found = []
+        for owner, plan in self.table.plans.items():
+            if owner == exclude:
+                continue
+            for step in plan.steps:
+                if step.resource in near and step.enter_ms < end and step.exit_ms + margin > start:
+                    found.append(owner)
+                    break
+        return sorted(found)
+
+    def _keep_reserved(self, view: RobotView) -> None:
+        """Extend a goal hold that runs out while the robot still stands there."""
+        plan = self.table.plans.get(view.id)
+        if plan is None:
+            if not is_lane(view.resource) and view.resource:
+                self._park(view)
+            return
+        if plan.end_ms - self.now_ms < self.config.hold_refresh_ms and view.resource == view.goal:
+            try:
+                self.table.hold_until(view.id, self.now_ms + self.config.goal_hold_ms)
+            except ReservationConflict:
+                # Someone was planned through the node this robot still stands on.
+                self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
+
+    def _go_home(self, view: RobotView) -> None:
+        view.mode = "free"
+        view.job = ""
+        self._plan_current(view, None, pb.REPLAN_CAUSE_NEW_JOB)
+
+    # job helpers ---------------------------------------------------------------------------
+    def _rack_delivered(self, robot_id: str) -> None:
+        view = self.robots.get(robot_id)
+        job = self.jobs.get(view.job) if view else None
+        if view is None or job is None or job.phase != Phase.DELIVER:
+            return
+        self._start_return(job, view)
+
+    def _start_return(self, job: Job, view: RobotView) -> None:
+        job.phase = Phase.RETURN
+        if not job.cancelled:
+            self._status(job, pb.ORDER_STATUS_CODE_RETURNING)
+        self._plan_current(view, job, pb.REPLAN_CAUSE_NEW_JOB)
+
+    def _finish_job(self, job: Job, view: RobotView) -> None:
+        job.phase = Phase.DONE
+        self.busy_racks.discard(job.rack)
+        self.storage_targets.discard(job.storage)
+        view.job = ""
+
+    def _requeue(self, job: Job, reason: str) -> None:
+        self.busy_racks.discard(job.rack)
+        job.robot, job.phase = "", Phase.WAITING
+        job.rack = job.order.rack
+        self._status(job, pb.ORDER_STATUS_CODE_QUEUED, reason)
+        self.queue.insert(0, job.id)
+
+    def _least_loaded_station(self) -> str:
+        load = {s: 0 for s in self.layout.stations}
+        for job in self.jobs.values():
+            if job.open and job.station and job.phase in (Phase.FETCH, Phase.DELIVER):
+                load[job.station] += 1
+        return min(sorted(load), key=lambda s: load[s])
+
+    def _free_storage(self, near: str) -> str:
+        distances = self._distances_to(near)
+        free = [
+            n for n in self.storage_nodes if n not in self.rack_at and n not in self.storage_targets
+        ]
+        return min(free, key=lambda n: (distances.get(n, float("inf")), n))
+
+    def _charger_for(self, view: RobotView) -> str:
+        taken = {
+            v.goal
+            for v in self.robots.values()
+            if v.id != view.id and v.goal in self.layout.chargers
+        } | {v.resource for v in self.robots.values() if v.id != view.id}
+        here = view.resource if not is_lane(view.resource) else (self._heading_to(view) or "")
+        distances = self._distances_to(here) if here else {}
+        free = [c for c in self.chargers if c not in taken] or self.chargers
+        return min(free, key=lambda c: (distances.get(c, float("inf")), c))
+
+    def _heading_to(self, view: RobotView) -> str | None:
+        return view.heading_to or None
+
+    def _distances_to(self, target: str) -> dict[str, float]:
+        """Driving distance from every node to ``target`` (Dijkstra, cached per target)."""
+        cached = self._distance_cache.get(target)
+        if cached is not None:
+            return cached
+        dist = {target: 0.0}
+        heap = [(0.0, target)]
+        while heap:
+            d, node = heapq.heappop(heap)
+            if d > dist[node]:
+                continue
+            for other, length in self._adjacency[node]:
+                nd = d + length
+                if nd < dist.get(other, float("inf")):
+                    dist[other] = nd
+                    heapq.heappush(heap, (nd, other))
+        self._distance_cache[target] = dist
+        return dist
+
+    # outputs ----------------------------------------------------------------------------
+    def _status(self, job: Job, status: int, reason: str = "") -> None:
+        message = job.set_status(status, self.now_ms, reason)
+        if not job.synthetic:
+            self._out.statuses.append(message)
+
+    def _event(self, **kind: object) -> None:
+        self._out.events.append(
+            pb.Event(seq=next(self._event_seq), sim_ms=self.now_ms, **kind)  # type: ignore[arg-type]
+        )
+
+    def open_orders(self) -> list[Job]:
+        """Every order not finished yet."""
+        return [j for j in self.jobs.values() if j.open and not j.synthetic]

@@ -1,0 +1,500 @@
+"""One-shot MAPF on MovingAI grids: prioritised SIPP, the benchmarking mode of the planner (pure).
+
+``aisle plan`` (:mod:`services.fleet.mapf_cli`) plans the first N agents of a MovingAI ``.scen``
+on its ``.map`` and writes the plans as JSON (:meth:`PlanResult.to_json`). The model is the
+standard MAPF one (``/work/shared/data/README.md``, protocol (b)):
+
+* **Grid.** The free cells of the map (``.``, ``G``, ``S``), 4-connected; one move or one wait
+  takes one integer step. Cell ``(x, y)`` is column x, row y, as in the scen files.
+* **Rules.** No two agents in one cell at the same step (vertex conflict), no two agents
+  swapping cells in one step (edge conflict). An agent stays on its goal forever after its
+  last arrival and keeps blocking it. Following (entering a cell at the step another agent
+  leaves it) is allowed.
+* **Prioritised planning.** Agents are planned one at a time, each against the reservations of
+  those planned before it (:class:`Reservations`). An agent without a plan (e.g. its start is
+  an earlier agent's goal and it cannot leave in time) is reported ``planned: false`` and
+  reserves nothing, so it blocks nobody.
+* **Single-agent search: SIPP** (:func:`sipp`), A* over ``(cell, safe interval)`` states with
+  earliest-arrival labels (Phillips & Likhachev 2011; the free time windows of
+  ``/work/shared/notes/planner.md``). The safe intervals of a cell are the free windows of its
+  timeline in :class:`~services.fleet.timeline.ResourceTimelines` (one resource per cell,
+  integer steps as the time unit, no clearance margin: half-open intervals that meet are
+  exactly MAPF's "following is allowed"). Swaps are checked at transition time against the
+  reserved directed moves. The goal test asks for the goal cell's last safe interval (the one
+  that never ends), so an agent is never planned to stop where a later reservation passes.
+  The heuristic is the BFS distance to the goal on the static grid (perfect without other
+  agents, consistent with them), so each agent's plan is optimal given the earlier ones.
+* **Ordering** (:data:`ORDERS`): the initial priority order, then *failed-first restarts*:
+  while agents are left unplanned and time remains, the failed agents move to the front (in
+  their previous relative order) and the whole instance is replanned; the best pass (most
+  agents planned, then the lowest sum of costs) is kept. The default, ``scen`` (file order)
+  with restarts, gave the best success rate on warehouse-10-20-10-2-1 (see
+  ``benchmarks/mapf.py``).
+* **Figures.** ``sum_of_costs``: the sum over planned agents of the step at which each reaches
+  its goal for the last time. ``lower_bound``: the sum over *all* agents of the 4-connected BFS
+  distance from start to goal (not the scen's octile ``optimal_length``); it equals the sum of
+  costs' floor when every agent is planned.
+"""
+
+from __future__ import annotations
+
+import bisect
+import heapq
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
+
+from services.common.errors import AisleError
+from services.common.importers import MOVINGAI_FREE, cell_id, read_grid
+from services.fleet.timeline import FOREVER, ResourceTimelines
+
+Cell = tuple[int, int]
+"""A grid cell as ``(x, y)``: column and row, 0-based from the top-left."""
+Visit = tuple[int, int, int | None]
+"""One stay of a plan: ``(cell index, t_enter, t_exit)``; ``t_exit`` is None for the last."""
+ORDERS = ("scen", "longest", "shortest")
+"""Initial priority orders: file order, longest BFS distance first, shortest first."""
+DEFAULT_ORDER = "scen"
+DEFAULT_TIME_LIMIT_S = 60.0
+UNREACHABLE = np.iinfo(np.int32).max
+"""The BFS distance of a cell that cannot reach the target."""
+_DEADLINE_EVERY = 1024
+"""Expansions between two clock reads in :func:`sipp`."""
+
+
+class MapfError(AisleError, ValueError):
+    """An invalid MovingAI map or scenario file, or agents that do not fit the map."""
+
+
+class PlanningTimeout(AisleError):
+    """A search ran past its deadline."""
+
+
+@dataclass(frozen=True, slots=True)
+class Task:
+    """One agent of an instance: where it starts and where it must end up."""
+
+    start: Cell
+    goal: Cell
+
+
+class Grid:
+    """The free cells of a map, numbered row-major, and their 4-neighbours.
+
+    ``free`` is an ``(H, W)`` boolean array (row y, column x).
+    """
+
+    def __init__(self, free: np.ndarray) -> None:
+        self.height, self.width = free.shape
+        rows, cols = np.nonzero(free)
+        self.cells: list[Cell] = list(zip(cols.tolist(), rows.tolist(), strict=True))
+        self.index: dict[Cell, int] = {cell: i for i, cell in enumerate(self.cells)}
+        self.neighbours: list[tuple[int, ...]] = [
+            tuple(
+                j
+                for nxt in ((x, y - 1), (x - 1, y), (x + 1, y), (x, y + 1))
+                if (j := self.index.get(nxt)) is not None
+            )
+            for x, y in self.cells
+        ]
+        src = [i for i, ns in enumerate(self.neighbours) for _ in ns]
+        dst = [j for ns in self.neighbours for j in ns]
+        n = len(self.cells)
+        self._adjacency = csr_matrix((np.ones(len(src)), (src, dst)), shape=(n, n))
+
+    @classmethod
+    def from_rows(cls, rows: Sequence[str]) -> Grid:
+        """A grid from map rows (``.``, ``G``, ``S`` free; anything else an obstacle)."""
+        if not rows or len({len(r) for r in rows}) != 1:
+            raise MapfError("map rows must be non-empty and of equal length")
+        free = np.array([[ch in MOVINGAI_FREE for ch in row] for row in rows], dtype=bool)
+        return cls(free)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Grid:
+        """The grid of a MovingAI ``.map`` file."""
+        return cls(np.isin(read_grid(path), list(MOVINGAI_FREE)))
+
+    def __len__(self) -> int:
+        return len(self.cells)
+
+    def distances(self, targets: Sequence[int]) -> np.ndarray:
+        """BFS distances, shape ``(len(targets), len(self))``, int32; :data:`UNREACHABLE` if none.
+
+        The grid is undirected, so row k is also the distance *from* ``targets[k]``.
+        """
+        out = np.full((len(targets), len(self)), UNREACHABLE, dtype=np.int32)
+        for lo in range(0, len(targets), 64):  # bounded float64 scratch on large maps
+            chunk = shortest_path(
+                self._adjacency, method="D", unweighted=True, indices=list(targets[lo : lo + 64])
+            )
+            finite = np.isfinite(chunk)
+            out[lo : lo + 64][finite] = chunk[finite].astype(np.int32)
+        return out
+
+
+def read_scen(path: str | Path, agents: int, grid: Grid | None = None) -> list[Task]:
+    """The first ``agents`` tasks of a MovingAI ``.scen`` file.
+
+    Lines after ``version 1`` are ``bucket map W H sx sy gx gy optimal_length`` (tab
+    separated). With ``grid``, W and H must match it and every start and goal must be free.
+    Raises :class:`MapfError` naming the file and line.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="ascii").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MapfError(f"{path}: cannot read scen file: {exc}") from exc
+    if not lines or lines[0].split() != ["version", "1"]:
+        raise MapfError(f"{path}:1: expected 'version 1'")
+    body = [(n, line) for n, line in enumerate(lines[1:], start=2) if line.strip()]
+    if agents < 0 or agents > len(body):
+        raise MapfError(f"{path}: asked for {agents} agents, the file has {len(body)}")
+    tasks = []
+    for lineno, line in body[:agents]:
+        parts = line.split("\t")
+        if len(parts) != 9:
+            raise MapfError(f"{path}:{lineno}: expected 9 tab-separated columns, got {len(parts)}")
+        try:
+            width, height, sx, sy, gx, gy = (int(p) for p in parts[2:8])
+        except ValueError as exc:
+            raise MapfError(f"{path}:{lineno}: bad integer column ({exc})") from exc
+        task = Task((sx, sy), (gx, gy))
+        if grid is not None:
+            if (width, height) != (grid.width, grid.height):
+                raise MapfError(
+                    f"{path}:{lineno}: scen is for a {width}x{height} map, the map is "
+                    f"{grid.width}x{grid.height}"
+                )
+            for what, cell in (("start", task.start), ("goal", task.goal)):
+                if cell not in grid.index:
+                    raise MapfError(f"{path}:{lineno}: {what} {cell} is not a free cell")
+        tasks.append(task)
+    return tasks
+
+
+class Reservations:
+    """What planned agents hold: a timeline per cell, and the directed moves they make.
+
+    The cell timelines are a :class:`ResourceTimelines` (resource ``c{x}_r{y}``, time unit one
+    step, margin 0; owner ``agent:<id>``). A plan's stay ``[t_enter, t_exit)`` is reserved as
+    given, the last one to :data:`~services.fleet.timeline.FOREVER`. A move from cell a to b
+    entering b at t is kept as a key, so a swap (b to a entering a at t) is a set lookup.
+    """
+
+    def __init__(self, grid: Grid) -> None:
+        self.grid = grid
+        self._names = [cell_id(x, y) for x, y in grid.cells]
+        self.timelines = ResourceTimelines({name: () for name in self._names}, margin_ms=0)
+        self._moves: set[int] = set()
+        self._windows: dict[int, tuple[list[int], list[int]]] = {}
+
+    def reserve(self, owner: str, path: Sequence[Visit]) -> None:
+        """Reserve every stay and move of ``path`` for ``owner``."""
+        for k, (cell, enter, exit_) in enumerate(path):
+            self.timelines.reserve(owner, self._names[cell], enter, FOREVER if exit_ is None else exit_)
+            self._windows.pop(cell, None)
+            if k:
+                self._moves.add(self.move_key(path[k - 1][0], cell, enter))
+
+    def move_key(self, a: int, b: int, t: int) -> int:
+        """The key of a move from cell ``a`` to cell ``b`` that enters ``b`` at step ``t``."""
+        n = len(self.grid)
+        return (t * n + a) * n + b
+
+    def swaps(self, a: int, b: int, t: int) -> bool:
+        """Whether moving ``a`` to ``b`` entering at ``t`` swaps with a reserved ``b`` to ``a``."""
+        return self.move_key(b, a, t) in self._moves
+
+    def windows(self, cell: int) -> tuple[list[int], list[int]]:
+        """The safe intervals ``[start, end)`` of ``cell``: two sorted lists, starts and ends.
+
+        The last end is :data:`FOREVER` unless the cell is held forever (then it is omitted).
+        """
+        found = self._windows.get(cell)
+        if found is None:
+            w = self.timelines.windows(self._names[cell])
+            pairs = [(s, e) for s, e in zip(w.starts, w.lasts, strict=True) if s < e]
+            found = self._windows[cell] = ([s for s, _ in pairs], [e for _, e in pairs])
+        return found
+
+
+def sipp(
+    grid: Grid,
+    reservations: Reservations,
+    start: int,
+    goal: int,
+    heuristic: Sequence[int],
+    deadline: float = math.inf,
+) -> tuple[list[Visit] | None, int]:
+    """The earliest-arrival plan from ``start`` (at step 0) to stay on ``goal`` forever.
+
+    A* over ``(cell, safe interval)`` with earliest-arrival labels. From a state in cell c,
+    interval ``[., end)``, entered at g, a move to neighbour c' may enter it at
+    ``t = max(g + 1, start(w'))`` for each safe interval w' of c', if ``t <= end`` (the agent
+    waits in c until ``t - 1``), t is inside w', and the move does not swap with a reserved one
+    (else t + 1, ...). ``heuristic[c]`` is a consistent lower bound of the steps from c to the
+    goal (the BFS distance). Returns ``(plan or None, expansions)``; raises
+    :class:`PlanningTimeout` once ``time.perf_counter()`` passes ``deadline``.
+    """
+    neighbours = grid.neighbours
+    windows = reservations.windows
+    moves = reservations._moves
+    n = len(grid)
+    starts0, ends0 = windows(start)
+    i0 = bisect.bisect_right(starts0, 0) - 1
+    if i0 < 0 or ends0[i0] <= 0 or heuristic[start] == UNREACHABLE:
+        return None, 0
+    key0 = start + n * i0
+    arrival = {key0: 0}
+    parent = {key0: -1}
+    closed: set[int] = set()
+    heap = [(heuristic[start], 0, start, i0)]
+    expansions = 0
+    while heap:
+        _, neg_g, cell, i = heapq.heappop(heap)
+        key = cell + n * i
+        if key in closed:
+            continue
+        closed.add(key)
+        g = -neg_g
+        end = windows(cell)[1][i]
+        if cell == goal and end == FOREVER:
+            return _visits(key, arrival, parent, n), expansions
+        expansions += 1
+        if not expansions % _DEADLINE_EVERY and time.perf_counter() > deadline:
+            raise PlanningTimeout(f"search from {start} to {goal} passed its deadline")
+        earliest = g + 1
+        for nxt in neighbours[cell]:
+            s2, e2 = windows(nxt)
+            j = bisect.bisect_right(e2, earliest)  # the first interval still open at g + 1
+            while j < len(s2):
+                t = s2[j] if s2[j] > earliest else earliest
+                if t > end:
+                    break
+                stop = min(e2[j] - 1, end)  # the last step at which entering is possible
+                while t <= stop and (t * n + nxt) * n + cell in moves:
+                    t += 1
+                key2 = nxt + n * j
+                if t <= stop and key2 not in closed and t < arrival.get(key2, FOREVER):
+                    arrival[key2] = t
+                    parent[key2] = key
+                    heapq.heappush(heap, (t + heuristic[nxt], -t, nxt, j))
+                j += 1
+    return None, expansions
+
+
+def _visits(key: int, arrival: dict[int, int], parent: dict[int, int], n: int) -> list[Visit]:
+    """The plan ending in state ``key``, from the search's labels."""
+    chain: list[tuple[int, int]] = []
+    while key >= 0:
+        chain.append((key % n, arrival[key]))
+        key = parent[key]
+    chain.reverse()
+    visits: list[Visit] = [
+        (cell, enter, chain[k + 1][1]) for k, (cell, enter) in enumerate(chain[:-1])
+    ]
+    visits.append((chain[-1][0], chain[-1][1], None))
+    return visits
+
+
+def cost(path: Sequence[Visit]) -> int:
+    """The step at which ``path`` enters its last cell (the agent's cost)."""
+    return path[-1][1]
+
+
+@dataclass(slots=True)
+class PlanResult:
+    """The outcome of planning one instance."""
+
+    grid: Grid
+    tasks: list[Task]
+    paths: list[list[Visit] | None]
+    """Per agent (scen order), its plan, or None when it has none."""
+    runtime_s: float
+    lower_bound: int
+    order: str
+    passes: int
+    timed_out: bool
+    expansions: int
+    priorities: list[int] = field(default_factory=list)
+    """The agent ids in the priority order of the kept pass."""
+
+    @property
+    def planned(self) -> int:
+        """How many agents have a plan."""
+        return sum(p is not None for p in self.paths)
+
+    @property
+    def sum_of_costs(self) -> int:
+        """The sum of the planned agents' costs."""
+        return sum(cost(p) for p in self.paths if p is not None)
+
+    @property
+    def makespan(self) -> int:
+        """The largest cost of a planned agent (0 with none)."""
+        return max((cost(p) for p in self.paths if p is not None), default=0)
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``aisle plan`` output document (see :mod:`services.fleet.mapf_cli`)."""
+        cells = self.grid.cells
+        agents = [
+            {
+                "id": i,
+                "planned": path is not None,
+                "path": [[*cells[c], enter, exit_] for c, enter, exit_ in path or ()],
+            }
+            for i, path in enumerate(self.paths)
+        ]
+        return {
+            "agents": agents,
+            "runtime_s": round(self.runtime_s, 4),
+            "sum_of_costs": self.sum_of_costs,
+            "lower_bound": self.lower_bound,
+            "planned": self.planned,
+            "makespan": self.makespan,
+            "order": self.order,
+            "passes": self.passes,
+            "timed_out": self.timed_out,
+        }
+
+
+def initial_order(tasks: Sequence[Task], distance: Sequence[int], order: str) -> list[int]:
+    """The agent ids in the initial priority order ``order`` (one of :data:`ORDERS`).
+
+    ``distance[i]`` is agent i's BFS distance; ties keep the scen order.
+    """
+    ids = list(range(len(tasks)))
+    if order == "scen":
+        return ids
+    if order == "longest":
+        return sorted(ids, key=lambda i: -distance[i])
+    if order == "shortest":
+        return sorted(ids, key=lambda i: distance[i])
+    raise ValueError(f"unknown order {order!r}; expected one of {ORDERS}")
+
+
+def prioritised_pass(
+    grid: Grid,
+    tasks: Sequence[Task],
+    priorities: Sequence[int],
+    heuristics: Callable[[int], Sequence[int]],
+    deadline: float = math.inf,
+) -> tuple[list[list[Visit] | None], bool, int]:
+    """Plan the agents one by one in ``priorities`` order on a fresh reservation table.
+
+    ``heuristics(i)`` is agent i's goal distance per cell. Returns the plans by agent id, whether
+    the deadline cut the pass short (the agents not reached have no plan) and the expansions.
+    """
+    reservations = Reservations(grid)
+    paths: list[list[Visit] | None] = [None] * len(tasks)
+    expansions = 0
+    for i in priorities:
+        task = tasks[i]
+        try:
+            path, count = sipp(
+                grid,
+                reservations,
+                grid.index[task.start],
+                grid.index[task.goal],
+                heuristics(i),
+                deadline,
+            )
+        except PlanningTimeout:
+            return paths, True, expansions
+        expansions += count
+        if path is not None:
+            reservations.reserve(f"agent:{i}", path)
+            paths[i] = path
+    return paths, False, expansions
+
+
+def plan(
+    grid: Grid,
+    tasks: Sequence[Task],
+    *,
+    order: str = DEFAULT_ORDER,
+    time_limit_s: float = DEFAULT_TIME_LIMIT_S,
+    restarts: bool = True,
+) -> PlanResult:
+    """Plan ``tasks`` on ``grid`` by prioritised SIPP within ``time_limit_s`` (wall clock).
+
+    ``order``: the initial priority order (:data:`ORDERS`). ``restarts``: after a pass that
+    leaves agents unplanned, move them to the front and replan, until all are planned, the
+    time is up or an order repeats; the best pass is kept (most planned, then lowest sum of
+    costs). Start and goal cells must be free cells of ``grid``.
+    """
+    started = time.perf_counter()
+    deadline = started + time_limit_s
+    goals = sorted({grid.index[t.goal] for t in tasks})
+    rows = grid.distances(goals)
+    row_of = {g: k for k, g in enumerate(goals)}
+    cache: dict[int, list[int]] = {}
+
+    def heuristics(i: int) -> list[int]:
+        goal = grid.index[tasks[i].goal]
+        if goal not in cache:
+            cache[goal] = rows[row_of[goal]].tolist()
+        return cache[goal]
+
+    distance = [int(rows[row_of[grid.index[t.goal]], grid.index[t.start]]) for t in tasks]
+    lower_bound = sum(d for d in distance if d != UNREACHABLE)
+    priorities = initial_order(tasks, distance, order)
+    best: tuple[list[list[Visit] | None], list[int]] | None = None
+    best_score = (-1, 0)
+    seen: set[tuple[int, ...]] = set()
+    passes = expansions = 0
+    timed_out = False
+    while True:
+        seen.add(tuple(priorities))
+        paths, timed_out, count = prioritised_pass(grid, tasks, priorities, heuristics, deadline)
+        passes += 1
+        expansions += count
+        planned = sum(p is not None for p in paths)
+        score = (planned, -sum(cost(p) for p in paths if p is not None))
+        if score > best_score:
+            best, best_score = (paths, list(priorities)), score
+        failed = [i for i in priorities if paths[i] is None]
+        if not failed or timed_out or not restarts:
+            break
+        priorities = failed + [i for i in priorities if paths[i] is not None]
+        if tuple(priorities) in seen:
+            break
+    assert best is not None
+    return PlanResult(
+        grid=grid,
+        tasks=list(tasks),
+        paths=best[0],
+        runtime_s=time.perf_counter() - started,
+        lower_bound=lower_bound,
+        order=order,
+        passes=passes,
+        timed_out=timed_out,
+        expansions=expansions,
+        priorities=best[1],
+    )
+
+
+def plan_files(
+    map_path: str | Path,
+    scen_path: str | Path,
+    agents: int,
+    *,
+    order: str = DEFAULT_ORDER,
+    time_limit_s: float = DEFAULT_TIME_LIMIT_S,
+    restarts: bool = True,
+) -> PlanResult:
+    """Load a MovingAI map and the first ``agents`` tasks of a scen, and :func:`plan` them.
+
+    The runtime covers planning only (not reading the files).
+    """
+    grid = Grid.from_file(map_path)
+    tasks = read_scen(scen_path, agents, grid)
+    return plan(grid, tasks, order=order, time_limit_s=time_limit_s, restarts=restarts)

@@ -1,0 +1,1292 @@
+"""Robot route planning on free time windows: CARP / SIPP with robot kinematics (pure).
+
+:class:`ReservationTable` holds the reservations of every robot (the timelines of
+:mod:`services.fleet.timeline`) and plans one robot at a time against them (prioritised,
+online), with the warehouse extension of Hvězda et al. (2018): when a new robot gets no plan,
+or one far above its reservation-free optimum, the robots whose reservations lie on its
+optimal route are replanned after it, and the result is kept only if the sum of costs drops.
+
+Planning a request takes two searches (design and reasons: ``docs/planner.md``):
+
+1. **Route: FTW-A*** (:func:`ftw_astar`), SIPP's A* over ``(node, free window)`` states with
+   earliest-arrival labels. Robots wait only standing on nodes, never on lanes: a move is a
+   lane and the node after it, so departure times are scanned inside the current node's
+   window. Every lane takes a fixed time (:class:`LaneTimes`): at a constant route speed, or
+   from rest to rest (*stop-and-go*, which the robot can always drive as found). The
+   heuristic is the reservation-free travel time (one reverse Dijkstra per goal, cached).
+2. **Timing** (:func:`retime`): along the route's node sequence, the earliest kinematically
+   exact timing: the robot accelerates and brakes at the layout's limits between speed levels
+   at the nodes (:class:`MotionModel`), stops wherever it must wait, and crawls at the slow
+   speed through region-3 slow zones. A robot passing a node at speed cannot wait there, so a
+   chain of passes is rigid: labels carry the interval ``[lo, hi]`` of times the chain can be
+   shifted to (interval projection); standing labels keep SIPP's earliest-arrival dominance.
+
+:func:`timed_route` tries the configured route speeds from fast to slow, then stop-and-go,
+and stops at the first route whose timing arrives about when the route search predicted; the
+earliest timed arrival wins. A stop-and-go route can always be timed, so a plan is found
+whenever one exists in the stop-and-go model.
+
+**Plans** alternate node and lane steps ``[enter_ms, exit_ms)``, start where the robot is and
+end standing on the goal for its action plus ``goal_hold_ms``. Reserving a plan writes exactly
+its steps, each extended by the clearance margin.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import heapq
+import itertools
+import math
+import time
+from collections import defaultdict
+from collections.abc import Collection, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+from services.common.errors import AisleError
+from services.common.layout import RobotLimits
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.resources import ResourceGraph, is_lane
+from services.fleet.timeline import (
+    ALWAYS_FREE,
+    DEFAULT_MARGIN_MS,
+    FOREVER,
+    Kind,
+    ResourceTimelines,
+    Windows,
+)
+
+_EPS = 1e-9
+_MAX_LEVELS = 8
+_DEADLINE_CHECK_EVERY = 256
+_ACTIONS = (pb.STEP_ACTION_HOLD, pb.STEP_ACTION_LIFT, pb.STEP_ACTION_SET_DOWN)
+_FREE_CACHE_SIZE = 4096
+_VIRTUAL = FOREVER + 1  # window key of the virtual origin of a plan starting mid-lane
+_RETIME_SLACK_MS = 3000  # a timed route this much later than its route search predicted: try more
+
+Transition = tuple[int, int, bool]
+"""A lane traversal: (speed level at the far node, duration ms, exceeds the slow speed)."""
+
+Spans = Mapping[str, Sequence[tuple[int, int]]]
+"""Time spans ``[start, end)`` in ms per resource."""
+
+
+class NoPlan(AisleError):
+    """No plan satisfies a request; ``reason`` says why, ``expansions`` how hard we tried."""
+
+    def __init__(self, owner: str, reason: str, expansions: int = 0) -> None:
+        super().__init__(f"no plan for {owner!r}: {reason}")
+        self.owner = owner
+        self.reason = reason
+        self.expansions = expansions
+
+
+class ReservationConflict(AisleError):
+    """A plan overlaps reservations or blocks of other owners and cannot be reserved."""
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerConfig:
+    """Knobs of the planner (times in ms unless the name says otherwise)."""
+
+    margin_ms: int = DEFAULT_MARGIN_MS
+    """Clearance added past every reserved step's exit."""
+    slow_speed: float = 0.5
+    """Top speed in region-3 slow zones, m/s (the simulator's ``region3_speed``)."""
+    time_quantum_ms: int = 1
+    """Lane traversal times are rounded up to a multiple of this (tests use coarse quanta)."""
+    default_goal_hold_ms: int = 10_000
+    """How long a goal is held after its action when a request does not say (parking)."""
+    max_expansions: int = 100_000
+    """Search budget (states expanded per search) when the request does not give one."""
+    route_speeds: tuple[float, ...] = (0.8, 0.55)
+    """Route searches to try, as fractions of the top speed (then stop-and-go)."""
+    slack_tolerance_ms: int = 100
+    """Timing search: drop a moving label if another arrives no later and can be shifted at
+    most this much less late (0: exact dominance)."""
+    repair_factor: float = 1.5
+    """Replan others when a new plan costs more than this times its reservation-free optimum."""
+    repair_k: int = 2
+    """Robots added to the replanned set per repair iteration."""
+    repair_iterations: int = 3
+    """Repair iterations (the replanned set grows by ``repair_k`` each time)."""
+    repair_budget_s: float = 0.1
+    """Wall-clock budget of one repair, seconds."""
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    """One plan step: ``resource`` is occupied for ``[enter_ms, exit_ms)``."""
+
+    resource: str
+    enter_ms: int
+    exit_ms: int
+    action: int = pb.STEP_ACTION_MOVE
+
+
+@dataclass(frozen=True, slots=True)
+class PlanRequest:
+    """What to plan for one robot.
+
+    ``start`` is the node the robot stands on at ``start_ms``, or the lane it is driving along
+    towards ``heading_to`` (then the plan starts on that lane, timed from rest as a bound).
+    ``start_action`` (LIFT / SET_DOWN) is done on the start node before leaving; ``goal_action``
+    on the goal, which is then held ``goal_hold_ms`` more (None: the configured default).
+    ``carrying``: the robot is loaded while it moves, so it may not enter ``loaded_forbidden``
+    (the nodes holding racks; the start node is exempt). ``avoid``: resources never to use.
+    ``blocks``: extra hard blocks for this search; ``slow``: extra slow zones (region 3).
+    ``ignore_owners``: owners whose intervals do not bind this robot (its own region-2 block).
+    ``max_expansions`` / ``deadline_s``: search budget (states expanded / wall-clock seconds).
+    """
+
+    owner: str
+    start: str
+    goal: str
+    start_ms: int
+    goal_action: int = pb.STEP_ACTION_HOLD
+    goal_hold_ms: int | None = None
+    start_action: int = pb.STEP_ACTION_HOLD
+    heading_to: str | None = None
+    carrying: bool = False
+    loaded_forbidden: frozenset[str] = frozenset()
+    avoid: frozenset[str] = frozenset()
+    blocks: Spans = field(default_factory=dict)
+    slow: Spans = field(default_factory=dict)
+    ignore_owners: frozenset[str] = frozenset()
+    max_expansions: int | None = None
+    deadline_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    """A planned route: its steps, when it reaches the goal and what that costs."""
+
+    owner: str
+    steps: tuple[Step, ...]
+    arrival_ms: int
+    """When the robot reaches the goal node (before its goal action)."""
+    start_ms: int
+    free_optimum_ms: int
+    """The reservation-free travel time of the same request (no robots, blocks, slow zones)."""
+    expansions: int
+    request: PlanRequest
+
+    @property
+    def cost_ms(self) -> int:
+        """Travel time: arrival at the goal minus the start time."""
+        return self.arrival_ms - self.start_ms
+
+    @property
+    def end_ms(self) -> int:
+        """When the plan's last step (the goal hold) ends."""
+        return self.steps[-1].exit_ms
+
+    @property
+    def nodes(self) -> list[str]:
+        """The node steps' resources in order."""
+        return [s.resource for s in self.steps if not is_lane(s.resource)]
+
+
+# --------------------------------------------------------------------------- motion model
+
+
+def lane_time_s(v0: float, v1: float, length: float, limits: RobotLimits, cap: float) -> float:
+    """Fastest time to drive ``length`` metres entering at ``v0`` and leaving at ``v1`` m/s.
+
+    Accelerate at ``limits.accel`` up to at most ``cap``, then brake at ``limits.decel``. The
+    caller ensures the speeds are reachable (see :func:`reachable`).
+    """
+    a, b = limits.accel, limits.decel
+    peak = math.sqrt((2 * a * b * length + b * v0 * v0 + a * v1 * v1) / (a + b))
+    peak = max(min(cap, peak), v0, v1)
+    if peak <= 0:
+        return 0.0
+    d_acc = (peak * peak - v0 * v0) / (2 * a)
+    d_dec = (peak * peak - v1 * v1) / (2 * b)
+    return (peak - v0) / a + (peak - v1) / b + max(0.0, length - d_acc - d_dec) / peak
+
+
+def reachable(v0: float, v1: float, length: float, limits: RobotLimits) -> bool:
+    """Whether a robot entering a lane at ``v0`` can leave it at ``v1`` (m/s)."""
+    return (
+        v1 * v1 <= v0 * v0 + 2 * limits.accel * length + _EPS
+        and v1 * v1 >= v0 * v0 - 2 * limits.decel * length - _EPS
+    )
+
+
+def stop_time_s(v: float, distance: float, limits: RobotLimits) -> float:
+    """Least time to come to rest having covered at least ``distance`` m, starting at ``v``."""
+    a, b = limits.accel, limits.decel
+    d = max(distance, v * v / (2 * b))
+    peak = min(limits.max_speed, math.sqrt((2 * a * b * d + b * v * v) / (a + b)))
+    peak = max(peak, v)
+    if peak <= 0:
+        return 0.0
+    d_acc = (peak * peak - v * v) / (2 * a)
+    d_dec = peak * peak / (2 * b)
+    return (peak - v) / a + peak / b + max(0.0, d - d_acc - d_dec) / peak
+
+
+def speed_levels(graph: ResourceGraph, slow_speed: float) -> tuple[float, ...]:
+    """The speeds a robot may have when passing a node: 0, the slow speed, the top speed, and
+    the speeds reached after accelerating over 1, 2, ... typical (median) lanes from rest."""
+    limits = graph.layout.robot
+    lengths = sorted(graph.lengths[lane] for lane in graph.ends)
+    levels = {0.0, limits.max_speed, min(slow_speed, limits.max_speed)}
+    if lengths:
+        typical = lengths[len(lengths) // 2]
+        j = 1
+        while len(levels) < _MAX_LEVELS:
+            v = math.sqrt(2 * limits.accel * j * typical)
+            if v >= limits.max_speed - 1e-6:
+                break
+            levels.add(v)
+            j += 1
+    return tuple(sorted(levels))
+
+
+@dataclass(frozen=True, slots=True)
+class LaneTimes:
+    """Fixed lane times for the route search.
+
+    ``options[lane]`` lists ``(duration ms, fast)`` choices: a fast one is not allowed in a
+    slow zone, the other crawls at the slow speed. ``ms_per_m`` is the least time per metre
+    over all lanes (the heuristic's rate). ``speed_factor``: the route speed as a fraction of
+    the top speed, or None for stop-and-go (rest to rest on every lane).
+    """
+
+    speed_factor: float | None
+    options: dict[str, tuple[tuple[int, bool], ...]]
+    ms_per_m: float
+
+
+class MotionModel:
+    """How robots move on a resource graph: lane times, speed levels, heuristics.
+
+    ``neighbors[node]`` lists ``(next node, lane)``. ``moves[lane][level]`` lists the timing
+    search's :data:`Transition` s from ``level``, fastest first; :meth:`lane_times` gives the
+    route search's. Durations are rounded up to multiples of ``quantum_ms``, so plans are never
+    faster than the robot. Lane times and goal distances are cached.
+    """
+
+    def __init__(self, graph: ResourceGraph, *, slow_speed: float = 0.5, quantum_ms: int = 1):
+        if quantum_ms < 1:
+            raise ValueError(f"quantum_ms must be >= 1, got {quantum_ms}")
+        self.graph = graph
+        self.limits = graph.layout.robot
+        self.quantum_ms = quantum_ms
+        self.slow_speed = min(slow_speed, self.limits.max_speed)
+        self.levels = speed_levels(graph, self.slow_speed)
+        self.fast_level = tuple(v > self.slow_speed + 1e-6 for v in self.levels)
+        neighbors: dict[str, list[tuple[str, str]]] = {n: [] for n in graph.layout.nodes}
+        by_length: dict[float, tuple[tuple[Transition, ...], ...]] = {}
+        self.moves: dict[str, tuple[tuple[Transition, ...], ...]] = {}
+        self.lengths: dict[str, float] = {}
+        for lane in sorted(graph.ends):
+            a, b = graph.ends[lane]
+            length = graph.lengths[lane]
+            key = round(length, 9)
+            if key not in by_length:
+                by_length[key] = self._transitions(length)
+            self.moves[lane] = by_length[key]
+            self.lengths[lane] = length
+            neighbors[a].append((b, lane))
+            neighbors[b].append((a, lane))
+        self.neighbors = {n: tuple(v) for n, v in neighbors.items()}
+        self._lane_times: dict[float | None, LaneTimes] = {}
+        self._distances: dict[str, dict[str, float]] = {}
+
+    def _ms(self, seconds: float) -> int:
+        q = self.quantum_ms
+        return math.ceil(seconds * 1000 / q - 1e-6) * q
+
+    def lane_times(self, speed_factor: float | None) -> LaneTimes:
+        """Route-search lane times at ``speed_factor`` times the top speed (at most the slow
+        speed in slow zones), or rest to rest on every lane for None (cached)."""
+        found = self._lane_times.get(speed_factor)
+        if found is None:
+            if speed_factor is not None and not 0 < speed_factor <= 1:
+                raise ValueError(f"speed_factor must be in (0, 1], got {speed_factor}")
+            options = {
+                lane: self._options(speed_factor, length) for lane, length in self.lengths.items()
+            }
+            rate = min((options[lane][0][0] / self.lengths[lane] for lane in options), default=0)
+            found = self._lane_times[speed_factor] = LaneTimes(speed_factor, options, rate)
+        return found
+
+    def _options(self, speed_factor: float | None, length: float) -> tuple[tuple[int, bool], ...]:
+        limits, slow = self.limits, self.slow_speed
+        if speed_factor is None:
+            fast = lane_time_s(0.0, 0.0, length, limits, limits.max_speed)
+            crawl = lane_time_s(0.0, 0.0, length, limits, slow)
+        else:
+            speed = speed_factor * limits.max_speed
+            fast, crawl = length / speed, length / min(speed, slow)
+        fast_ms, crawl_ms = self._ms(fast), self._ms(crawl)
+        return ((fast_ms, True), (crawl_ms, False)) if crawl_ms > fast_ms else ((fast_ms, False),)
+
+    def _transitions(self, length: float) -> tuple[tuple[Transition, ...], ...]:
+        limits, slow = self.limits, self.slow_speed
+        table = []
+        for v0 in self.levels:
+            options: list[Transition] = []
+            for k1, v1 in enumerate(self.levels):
+                if not reachable(v0, v1, length, limits):
+                    continue
+                fast = lane_time_s(v0, v1, length, limits, limits.max_speed)
+                if max(v0, v1) <= slow + 1e-6:
+                    capped = lane_time_s(v0, v1, length, limits, slow)
+                    if capped > fast + 1e-9:
+                        options.append((k1, self._ms(fast), True))
+                    options.append((k1, self._ms(capped), False))
+                else:
+                    options.append((k1, self._ms(fast), True))
+            table.append(tuple(sorted(options, key=lambda t: (t[1], t[0]))))
+        return tuple(table)
+
+    def distances(self, goal: str) -> dict[str, float]:
+        """Graph distance in metres from every node that can reach ``goal`` (cached)."""
+        found = self._distances.get(goal)
+        if found is None:
+            found = self._distances[goal] = self._dijkstra(goal)
+        return found
+
+    def _dijkstra(self, goal: str) -> dict[str, float]:
+        dist = {goal: 0.0}
+        heap = [(0.0, goal)]
+        lengths = self.lengths
+        while heap:
+            d, node = heapq.heappop(heap)
+            if d > dist[node]:
+                continue
+            for nxt, lane in self.neighbors[node]:
+                nd = d + lengths[lane]
+                if nd < dist.get(nxt, math.inf):
+                    dist[nxt] = nd
+                    heapq.heappush(heap, (nd, nxt))
+        return dist
+
+
+# --------------------------------------------------------------------------- searches
+
+
+class WindowSource:
+    """Free windows of resources for one search, cached for its duration.
+
+    ``get(resource, fast)`` gives the usable windows; with ``fast``, slow-zone intervals count
+    as busy (a robot faster than the slow speed must stay out of them). The default instance
+    has no reservations at all.
+    """
+
+    def get(self, resource: str, fast: bool) -> Windows:
+        """The usable free windows of ``resource``."""
+        return ALWAYS_FREE
+
+    def slowed(self, resource: str) -> bool:
+        """Whether ``resource`` has slow-zone intervals."""
+        return False
+
+
+class _TableWindows(WindowSource):
+    """Windows from a table's timelines, ignoring some owners, with per-request extras."""
+
+    def __init__(
+        self, store: ResourceTimelines, ignore: Collection[str], blocks: Spans, slow: Spans
+    ) -> None:
+        self._store = store
+        self._ignore = ignore
+        self._own = store.resources_of(ignore)
+        self._blocks = blocks
+        self._slow = slow
+        self._cache: dict[tuple[str, bool], Windows] = {}
+
+    def slowed(self, resource: str) -> bool:
+        """Whether ``resource`` has slow-zone intervals (table or request)."""
+        return resource in self._slow or self._store.has(resource, Kind.SLOW)
+
+    def get(self, resource: str, fast: bool) -> Windows:
+        """The usable free windows of ``resource`` (slow zones busy when ``fast``)."""
+        fast = fast and self.slowed(resource)
+        found = self._cache.get((resource, fast))
+        if found is None:
+            extra = list(self._blocks.get(resource, ()))
+            if fast:
+                extra += self._slow.get(resource, ())
+            found = self._store.windows(
+                resource,
+                ignore=self._ignore if resource in self._own else (),
+                extra=extra,
+                include_slow=fast,
+            )
+            self._cache[resource, fast] = found
+        return found
+
+
+@dataclass(frozen=True, slots=True)
+class Query:
+    """One search: where from, where to, how long the goal is held, what to avoid, budget.
+
+    ``ready_ms``: the earliest departure from the start (after a start action);
+    ``goal_dwell_ms``: how long the goal must stay free after arrival; ``deadline``:
+    ``time.perf_counter()`` value after which the search gives up.
+    """
+
+    owner: str
+    start: str
+    goal: str
+    start_ms: int
+    ready_ms: int
+    goal_dwell_ms: int
+    heading_to: str | None = None
+    avoid: frozenset[str] = frozenset()
+    max_expansions: int = 100_000
+    deadline: float | None = None
+    slack_ms: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Route:
+    """A route found by :func:`ftw_astar`: the nodes, the lanes between them, and the
+    search's arrival and departure time at each node. With a mid-lane start the first node
+    is the lane's origin, which the robot has already left."""
+
+    nodes: tuple[str, ...]
+    lanes: tuple[str, ...]
+    arrive_ms: tuple[int, ...]
+    depart_ms: tuple[int, ...]
+    expansions: int
+
+    @property
+    def arrival_ms(self) -> int:
+        """When the route reaches its last node."""
+        return self.arrive_ms[-1]
+
+
+class _Budget:
+    """Counts expansions against a request's limits; raises :class:`NoPlan` when spent."""
+
+    __slots__ = ("count", "query")
+
+    def __init__(self, query: Query) -> None:
+        self.query = query
+        self.count = 0
+
+    def spend(self) -> None:
+        self.count += 1
+        query = self.query
+        if self.count > query.max_expansions:
+            raise NoPlan(query.owner, "expansion budget exhausted", self.count)
+        if (
+            query.deadline is not None
+            and self.count % _DEADLINE_CHECK_EVERY == 0
+            and time.perf_counter() > query.deadline
+        ):
+            raise NoPlan(query.owner, "time budget exhausted", self.count)
+
+
+def _start_window(source: WindowSource, query: Query) -> tuple[int, int]:
+    """The start node's window holding ``[start_ms, ready_ms)``: (start, last)."""
+    starts, lasts = source.get(query.start, False)
+    i = bisect.bisect_left(lasts, query.ready_ms)
+    if i == len(lasts) or starts[i] > query.start_ms:
+        raise NoPlan(query.owner, f"start {query.start!r} is not free at {query.start_ms}")
+    return starts[i], lasts[i]
+
+
+def _origin(model: MotionModel, query: Query) -> str:
+    """The node a mid-lane robot has left."""
+    assert query.heading_to is not None
+    a, b = model.graph.ends[query.start]
+    return a if b == query.heading_to else b
+
+
+def ftw_astar(
+    model: MotionModel, lane_times: LaneTimes, source: WindowSource, query: Query
+) -> Route:
+    """The earliest-arrival route for ``query`` when lanes take ``lane_times``.
+
+    SIPP: states are ``(node, free window)``, labelled with the earliest arrival; from a node
+    standing in ``[arrive, last]``, a move departs at the earliest ``t >= ready`` with the
+    lane free for ``[t, t + d)`` (plus margin) and the next node's window holding ``t + d``.
+    Optimal for one robot given the reservations (no waiting on lanes). Raises NoPlan.
+    """
+    dist = model.distances(query.goal)
+    rate = lane_times.ms_per_m
+    options = lane_times.options
+    avoid, goal, dwell = query.avoid, query.goal, query.goal_dwell_ms
+    budget = _Budget(query)
+    first_moves: tuple[tuple[str, str], ...] | None = None
+    if query.heading_to is None:
+        window, last = _start_window(source, query)
+        start = query.start
+    else:
+        start, window, last = _origin(model, query), _VIRTUAL, query.start_ms
+        first_moves = ((query.heading_to, query.start),)
+    if start not in dist:
+        raise NoPlan(query.owner, f"goal {goal!r} is not reachable from {query.start!r}")
+    key0 = (start, window)
+    best = {key0: query.start_ms}
+    parent: dict[tuple[str, int], tuple[tuple[str, int], str, int]] = {}
+    closed: set[tuple[str, int]] = set()
+    counter = itertools.count()
+    f0 = query.start_ms + int(dist[start] * rate)
+    heap = [(f0, 0, next(counter), key0, query.start_ms, last, query.ready_ms)]
+    while heap:
+        _, _, _, key, arrive, last, ready = heapq.heappop(heap)
+        if key in closed:
+            continue
+        closed.add(key)
+        node = key[0]
+        if node == goal and key[1] != _VIRTUAL and arrive + dwell <= last:
+            return _route_to(key, best, parent, budget.count)
+        budget.spend()
+        for nxt, lane in first_moves if key[1] == _VIRTUAL else model.neighbors[node]:
+            d_next = dist.get(nxt)
+            if d_next is None or nxt in avoid or lane in avoid:
+                continue
+            h = int(d_next * rate)
+            n_starts, n_lasts = source.get(nxt, False)
+            for duration, fast in options[lane]:
+                if not fast and len(options[lane]) > 1 and not source.slowed(lane):
+                    continue
+                l_starts, l_lasts = source.get(lane, fast)
+                i = bisect.bisect_left(l_lasts, ready + duration)
+                while i < len(l_starts) and l_starts[i] <= last:
+                    t_lo = max(ready, l_starts[i])
+                    t_hi = min(last, l_lasts[i] - duration)
+                    i += 1
+                    if t_lo > t_hi:
+                        continue
+                    j = bisect.bisect_left(n_lasts, t_lo + duration)
+                    while j < len(n_starts) and n_starts[j] <= t_hi + duration:
+                        reach = max(t_lo + duration, n_starts[j])
+                        new = (nxt, n_starts[j])
+                        if reach < best.get(new, FOREVER) and new not in closed:
+                            best[new] = reach
+                            parent[new] = (key, lane, reach - duration)
+                            heapq.heappush(
+                                heap,
+                                (reach + h, -reach, next(counter), new, reach, n_lasts[j], reach),
+                            )
+                        j += 1
+    raise NoPlan(query.owner, "no route in the free time windows", budget.count)
+
+
+def _route_to(
+    key: tuple[str, int],
+    best: dict[tuple[str, int], int],
+    parent: dict[tuple[str, int], tuple[tuple[str, int], str, int]],
+    expansions: int,
+) -> Route:
+    nodes, lanes, arrive, depart = [key[0]], [], [best[key]], [best[key]]
+    while key in parent:
+        key, lane, leave = parent[key]
+        nodes.append(key[0])
+        lanes.append(lane)
+        arrive.append(best[key])
+        depart.append(leave)
+    return Route(
+        nodes=tuple(reversed(nodes)),
+        lanes=tuple(reversed(lanes)),
+        arrive_ms=tuple(reversed(arrive)),
+        depart_ms=tuple(reversed(depart)),
+        expansions=expansions,
+    )
+
+
+class _Label:
+    """A timing-search state: at route position ``index``, in the window starting at
+    ``window``, at speed level ``level``.
+
+    Standing (level 0): arrived at ``lo``, may leave from ``ready`` up to ``hi`` (the window's
+    last exit). Moving: passes the node at any time in ``[lo, hi]`` (the chain since the last
+    stop shifts rigidly). ``duration`` is the lane traversal that led here.
+    """
+
+    __slots__ = ("alive", "duration", "hi", "index", "level", "lo", "parent", "ready")
+
+    def __init__(self, index: int, level: int, lo: int, hi: int) -> None:
+        self.index = index
+        self.level = level
+        self.lo = lo
+        self.hi = hi
+        self.ready = lo
+        self.parent: _Label | None = None
+        self.duration = 0
+        self.alive = True
+
+
+@dataclass(frozen=True, slots=True)
+class Timed:
+    """A route timed by :func:`retime`: node arrival / departure times, speed levels."""
+
+    nodes: tuple[str, ...]
+    lanes: tuple[str, ...]
+    arrive_ms: tuple[int, ...]
+    depart_ms: tuple[int, ...]
+    levels: tuple[int, ...]
+    expansions: int
+
+    @property
+    def arrival_ms(self) -> int:
+        """When the robot reaches the last node."""
+        return self.arrive_ms[-1]
+
+
+def retime(
+    model: MotionModel,
+    source: WindowSource,
+    nodes: Sequence[str],
+    lanes: Sequence[str],
+    query: Query,
+) -> Timed:
+    """The earliest kinematically exact timing of the node sequence ``nodes`` (joined by
+    ``lanes``) that fits the free windows and ends standing on the last node for
+    ``query.goal_dwell_ms``. Raises NoPlan if there is none.
+
+    A* over ``(position, window, speed level)`` with interval labels (see :class:`_Label`);
+    the heuristic is the 1-D rest-to-rest time over the remaining length.
+    """
+    limits, levels, fast_level = model.limits, model.levels, model.fast_level
+    last_index = len(nodes) - 1
+    remaining = [0.0] * (last_index + 1)
+    for i in range(last_index - 1, -1, -1):
+        remaining[i] = remaining[i + 1] + model.lengths[lanes[i]]
+    rows: dict[int, tuple[int, ...]] = {}
+
+    def row(i: int) -> tuple[int, ...]:
+        found = rows.get(i)
+        if found is None:
+            found = rows[i] = tuple(
+                int(stop_time_s(v, remaining[i], limits) * 1000) for v in levels
+            )
+        return found
+
+    can_stop = [
+        [v * v / (2 * limits.decel) <= remaining[i] + 1e-6 for v in levels]
+        for i in range(last_index + 1)
+    ]
+    budget = _Budget(query)
+    standing: dict[tuple[int, int], _Label] = {}
+    passing: dict[tuple[int, int, int], list[_Label]] = {}
+    if query.heading_to is None:
+        window, last = _start_window(source, query)
+        first = _Label(0, 0, query.start_ms, last)
+        first.ready = query.ready_ms
+        standing[0, window] = first
+    else:
+        first = _Label(0, 0, query.start_ms, query.start_ms)
+    counter = itertools.count()
+    heap = [(query.start_ms + row(0)[0], 0, next(counter), first)]
+    dwell, slack = query.goal_dwell_ms, query.slack_ms
+    while heap:
+        label = heapq.heappop(heap)[3]
+        if not label.alive:
+            continue
+        i = label.index
+        if i == last_index and label.level == 0 and label.lo + dwell <= label.hi:
+            return _timed(label, nodes, lanes, dwell, budget.count)
+        if i == last_index:
+            continue
+        budget.spend()
+        dep_lo = label.ready if label.level == 0 else label.lo
+        dep_hi = label.hi
+        lane, nxt = lanes[i], nodes[i + 1]
+        next_row = row(i + 1)
+        stoppable = can_stop[i + 1]
+        for level, duration, fast in model.moves[lane][label.level]:
+            if not stoppable[level]:
+                continue
+            l_starts, l_lasts = source.get(lane, fast)
+            n_starts, n_lasts = source.get(nxt, fast_level[level])
+            a = bisect.bisect_left(l_lasts, dep_lo + duration)
+            while a < len(l_starts) and l_starts[a] <= dep_hi:
+                t_lo = max(dep_lo, l_starts[a])
+                t_hi = min(dep_hi, l_lasts[a] - duration)
+                a += 1
+                if t_lo > t_hi:
+                    continue
+                a_lo, a_hi = t_lo + duration, t_hi + duration
+                b = bisect.bisect_left(n_lasts, a_lo)
+                while b < len(n_starts) and n_starts[b] <= a_hi:
+                    lo = max(a_lo, n_starts[b])
+                    hi = n_lasts[b] if level == 0 else min(a_hi, n_lasts[b])
+                    new = _push_label(standing, passing, i + 1, n_starts[b], level, lo, hi, slack)
+                    b += 1
+                    if new is not None:
+                        new.parent, new.duration = label, duration
+                        heapq.heappush(heap, (lo + next_row[level], -lo, next(counter), new))
+    raise NoPlan(query.owner, "the route cannot be timed in the free windows", budget.count)
+
+
+def _push_label(
+    standing: dict[tuple[int, int], _Label],
+    passing: dict[tuple[int, int, int], list[_Label]],
+    index: int,
+    window: int,
+    level: int,
+    lo: int,
+    hi: int,
+    slack: int,
+) -> _Label | None:
+    """A new label unless an existing one dominates it (retiring the ones it dominates)."""
+    if level == 0:
+        old = standing.get((index, window))
+        if old is not None:
+            if old.lo <= lo:
+                return None
+            old.alive = False
+        new = standing[index, window] = _Label(index, 0, lo, hi)
+        return new
+    group = passing.setdefault((index, window, level), [])
+    for other in group:
+        if other.lo <= lo and other.hi + slack >= hi:
+            return None
+    kept = []
+    for other in group:
+        if lo <= other.lo and hi + slack >= other.hi:
+            other.alive = False
+        else:
+            kept.append(other)
+    new = _Label(index, level, lo, hi)
+    kept.append(new)
+    group[:] = kept
+    return new
+
+
+def _timed(
+    goal: _Label, nodes: Sequence[str], lanes: Sequence[str], dwell: int, expansions: int
+) -> Timed:
+    arrive: list[int] = []
+    depart: list[int] = []
+    levels: list[int] = []
+    leave = goal.lo + dwell
+    label: _Label | None = goal
+    while label is not None:
+        reach = label.lo if label.level == 0 else leave
+        arrive.append(reach)
+        depart.append(leave)
+        levels.append(label.level)
+        leave = reach - label.duration
+        label = label.parent
+    return Timed(
+        nodes=tuple(nodes),
+        lanes=tuple(lanes),
+        arrive_ms=tuple(reversed(arrive)),
+        depart_ms=tuple(reversed(depart)),
+        levels=tuple(reversed(levels)),
+        expansions=expansions,
+    )
+
+
+def _steps(timed: Timed, query: Query, start_action: int, goal_action: int) -> list[Step]:
+    """The plan steps of a timed route: node, lane, node, ... (a mid-lane start: lane first)."""
+    steps: list[Step] = []
+    last = len(timed.nodes) - 1
+    for i, node in enumerate(timed.nodes):
+        if i == 0 and query.heading_to is not None:
+            steps.append(Step(timed.lanes[0], timed.depart_ms[0], timed.arrive_ms[1]))
+            continue
+        if i == last:
+            action = goal_action
+        elif i == 0:
+            action = start_action
+        else:
+            action = pb.STEP_ACTION_HOLD if timed.levels[i] == 0 else pb.STEP_ACTION_MOVE
+        steps.append(Step(node, timed.arrive_ms[i], timed.depart_ms[i], action))
+        if i < last:
+            steps.append(Step(timed.lanes[i], timed.depart_ms[i], timed.arrive_ms[i + 1]))
+    return steps
+
+
+def timed_route(
+    model: MotionModel,
+    source: WindowSource,
+    query: Query,
+    route_speeds: Sequence[float] = PlannerConfig.route_speeds,
+) -> Timed:
+    """Route and time ``query``: a route search per speed of ``route_speeds`` (fractions of
+    the top speed) then stop-and-go, each timed by :func:`retime`, until a timing arrives
+    within a few seconds of its route's prediction; the earliest timed arrival wins."""
+    best: Timed | None = None
+    spent = 0
+    failure: NoPlan | None = None
+    for factor in (*route_speeds, None):
+        try:
+            route = ftw_astar(model, model.lane_times(factor), source, query)
+            spent += route.expansions
+            timed = retime(model, source, route.nodes, route.lanes, query)
+        except NoPlan as exc:
+            spent += exc.expansions
+            failure = exc
+            if exc.reason.startswith("time budget"):
+                break
+            continue
+        spent += timed.expansions
+        if best is None or timed.arrival_ms < best.arrival_ms:
+            best = timed
+        if timed.arrival_ms <= route.arrival_ms + _RETIME_SLACK_MS:
+            break
+    if best is None:
+        assert failure is not None
+        raise NoPlan(query.owner, failure.reason, spent)
+    return dataclasses.replace(best, expansions=spent)
+
+
+# --------------------------------------------------------------------------- reservations
+
+
+class ReservationTable:
+    """The reservations of every robot, and planning against them (prioritised, online).
+
+    ``plans`` maps each owner to its reserved :class:`Plan`. Blocks (region 2) and slow zones
+    (region 3) of humans or robots are kept by owner too; :meth:`release` removes anything
+    an owner holds. Share one :class:`MotionModel` between tables of the same graph to share
+    its caches.
+    """
+
+    def __init__(
+        self,
+        graph: ResourceGraph,
+        config: PlannerConfig | None = None,
+        model: MotionModel | None = None,
+    ) -> None:
+        self.graph = graph
+        self.config = config or PlannerConfig()
+        self.model = model or MotionModel(
+            graph, slow_speed=self.config.slow_speed, quantum_ms=self.config.time_quantum_ms
+        )
+        self.timelines = ResourceTimelines(graph.conflicts, self.config.margin_ms)
+        self.plans: dict[str, Plan] = {}
+        self._action_ms = math.ceil(graph.layout.robot.lift_time_s * 1000)
+        self._free: dict[tuple[object, ...], tuple[int, tuple[Step, ...]]] = {}
+
+    # planning ------------------------------------------------------------------------------
+    def plan(self, request: PlanRequest) -> Plan:
+        """The plan for ``request`` against the table (see the module docstring); nothing is
+        written. The owner's own reservations and ``request.ignore_owners`` do not bind it.
+        Raises :class:`NoPlan` when there is none within the budget."""
+        return self._plan(request, None)
+
+    def free_optimum(self, request: PlanRequest) -> tuple[int, tuple[Step, ...]]:
+        """The reservation-free travel time (ms) and steps of ``request``: no other robots,
+        blocks or slow zones; ``avoid`` and the loaded-robot rule still apply."""
+        query = self.query(request)
+        key = (query.start, query.heading_to, query.goal, query.ready_ms - query.start_ms)
+        key += (query.goal_dwell_ms, query.avoid)
+        found = self._free.get(key)
+        if found is None:
+            free_query = dataclasses.replace(query, start_ms=0, ready_ms=key[3], deadline=None)
+            timed = timed_route(self.model, WindowSource(), free_query, self.config.route_speeds)
+            steps = _steps(timed, free_query, request.start_action, request.goal_action)
+            if len(self._free) >= _FREE_CACHE_SIZE:
+                self._free.clear()
+            found = self._free[key] = (timed.arrival_ms, tuple(steps))
+        shift = request.start_ms
+        return found[0], tuple(
+            Step(s.resource, s.enter_ms + shift, s.exit_ms + shift, s.action) for s in found[1]
+        )
+
+    def windows(self, request: PlanRequest) -> WindowSource:
+        """The free windows ``request``'s robot sees: the table without its own intervals
+        and ``ignore_owners``, plus the request's extra blocks and slow zones."""
+        return _TableWindows(
+            self.timelines,
+            {request.owner, *request.ignore_owners},
+            request.blocks,
+            request.slow,
+        )
+
+    def _plan(self, request: PlanRequest, deadline: float | None) -> Plan:
+        query = self.query(request, deadline)
+        free_ms, _ = self.free_optimum(request)
+        timed = timed_route(self.model, self.windows(request), query, self.config.route_speeds)
+        return Plan(
+            owner=request.owner,
+            steps=tuple(_steps(timed, query, request.start_action, request.goal_action)),
+            arrival_ms=timed.arrival_ms,
+            start_ms=request.start_ms,
+            free_optimum_ms=free_ms,
+            expansions=timed.expansions,
+            request=request,
+        )
+
+    def query(self, request: PlanRequest, deadline: float | None = None) -> Query:
+        """The search query of ``request`` (validated; raises ValueError if malformed)."""
+        self._check(request)
+        hold = request.goal_hold_ms
+        if hold is None:
+            hold = self.config.default_goal_hold_ms
+        avoid = request.avoid | request.loaded_forbidden if request.carrying else request.avoid
+        if request.start in avoid:
+            avoid = avoid - {request.start}
+        if request.deadline_s is not None:
+            own = time.perf_counter() + request.deadline_s
+            deadline = own if deadline is None else min(deadline, own)
+        return Query(
+            owner=request.owner,
+            start=request.start,
+            goal=request.goal,
+            start_ms=request.start_ms,
+            ready_ms=request.start_ms + self._action_time(request.start_action),
+            goal_dwell_ms=self._action_time(request.goal_action) + hold,
+            heading_to=request.heading_to,
+            avoid=frozenset(avoid),
+            max_expansions=request.max_expansions or self.config.max_expansions,
+            deadline=deadline,
+            slack_ms=self.config.slack_tolerance_ms,
+        )
+
+    def _action_time(self, action: int) -> int:
+        return 0 if action == pb.STEP_ACTION_HOLD else self._action_ms
+
+    def _check(self, request: PlanRequest) -> None:
+        graph = self.graph
+        if request.goal not in graph.layout.nodes:
+            raise ValueError(f"goal {request.goal!r} is not a node")
+        if request.heading_to is None:
+            if request.start not in graph.layout.nodes:
+                raise ValueError(f"start {request.start!r} is not a node (give heading_to?)")
+        elif request.heading_to not in graph.ends.get(request.start, ()):
+            raise ValueError(f"{request.heading_to!r} is not an end of lane {request.start!r}")
+        if request.start_action not in _ACTIONS or request.goal_action not in _ACTIONS:
+            raise ValueError("actions must be STEP_ACTION_HOLD, _LIFT or _SET_DOWN")
+        if request.start_action != pb.STEP_ACTION_HOLD and (
+            request.heading_to is not None or request.start == request.goal
+        ):
+            raise ValueError("a start action needs a start node other than the goal")
+        if request.goal_hold_ms is not None and request.goal_hold_ms < 0:
+            raise ValueError(f"goal_hold_ms must be >= 0, got {request.goal_hold_ms}")
+
+    # reserving -----------------------------------------------------------------------------
+    def reserve(self, plan: Plan) -> None:
+        """Write ``plan``'s steps (each plus the margin); raises :class:`ReservationConflict`
+        if a step overlaps another owner's reservation or block, or the owner holds a plan."""
+        owner = plan.owner
+        if owner in self.plans:
+            raise ReservationConflict(f"{owner!r} already holds a plan; release it first")
+        ignore = {owner, *plan.request.ignore_owners}
+        for step in plan.steps:
+            if not self.timelines.is_free(step.resource, step.enter_ms, step.exit_ms, ignore):
+                raise ReservationConflict(
+                    f"{owner!r}: {step.resource} [{step.enter_ms}, {step.exit_ms}) is taken"
+                )
+        for step in plan.steps:
+            self.timelines.reserve(owner, step.resource, step.enter_ms, step.exit_ms)
+        self.plans[owner] = plan
+
+    def release(self, owner: str) -> Plan | None:
+        """Remove everything ``owner`` holds (plan, blocks, slow zones); returns its plan."""
+        self.timelines.remove_owner(owner)
+        return self.plans.pop(owner, None)
+
+    def block(self, owner: str, resource: str, start_ms: int, end_ms: int) -> None:
+        """Hard-block ``resource`` for ``[start_ms, end_ms)`` (safety region 2 of ``owner``).
+
+        Existing reservations are not checked: the caller replans the robots it affects.
+        """
+        self.timelines.block(owner, resource, start_ms, end_ms)
+
+    def slow_zone(self, owner: str, resource: str, start_ms: int, end_ms: int) -> None:
+        """Limit robots on ``resource`` to the slow speed during ``[start_ms, end_ms)``."""
+        self.timelines.slow(owner, resource, start_ms, end_ms)
+
+    def park(self, owner: str, node: str, from_ms: int, until_ms: int) -> Plan:
+        """Reserve ``node`` for a robot standing there during ``[from_ms, until_ms)``, replacing
+        its reservations; raises :class:`ReservationConflict` (keeping the old) if taken."""
+        request = PlanRequest(owner, node, node, from_ms, goal_hold_ms=until_ms - from_ms)
+        step = Step(node, from_ms, until_ms, pb.STEP_ACTION_HOLD)
+        plan = Plan(owner, (step,), from_ms, from_ms, 0, 0, request)
+        self._replace(owner, plan)
+        return plan
+
+    def hold_until(self, owner: str, until_ms: int) -> Plan:
+        """Extend the goal hold of ``owner``'s plan to ``until_ms`` (e.g. the next task's
+        start); raises :class:`ReservationConflict` (keeping the old) if the goal is taken."""
+        plan = self.plans[owner]
+        last = plan.steps[-1]
+        if until_ms <= last.exit_ms:
+            return plan
+        action_ms = self._action_time(plan.request.goal_action)
+        request = dataclasses.replace(
+            plan.request, goal_hold_ms=until_ms - plan.arrival_ms - action_ms
+        )
+        longer = dataclasses.replace(
+            plan,
+            steps=(*plan.steps[:-1], dataclasses.replace(last, exit_ms=until_ms)),
+            request=request,
+        )
+        self._replace(owner, longer)
+        return longer
+
+    def _replace(self, owner: str, plan: Plan) -> None:
+        previous = self.plans.get(owner)
+        self.release(owner)
+        try:
+            self.reserve(plan)
+        except ReservationConflict:
+            if previous is not None:
+                self.reserve(previous)
+            raise
+
+    def prune(self, before_ms: int) -> list[str]:
+        """Forget plans finished (with margin) and intervals ended by ``before_ms``; returns
+        the owners whose plans were dropped."""
+        margin = self.config.margin_ms
+        done = sorted(o for o, p in self.plans.items() if p.end_ms + margin <= before_ms)
+        for owner in done:
+            self.release(owner)
+        self.timelines.prune(before_ms)
+        return done
+
+    # prioritised planning with repair --------------------------------------------------------
+    def plan_and_reserve(
+        self,
+        owner: str,
+        start: str,
+        goal: str,
+        start_ms: int,
+        *,
+        goal_action: int = pb.STEP_ACTION_HOLD,
+        goal_hold_ms: int | None = None,
+        start_action: int = pb.STEP_ACTION_HOLD,
+        heading_to: str | None = None,
+        carrying: bool = False,
+        loaded_forbidden: Collection[str] = (),
+        avoid: Collection[str] = (),
+        blocks: Spans | None = None,
+        slow: Spans | None = None,
+        ignore_owners: Collection[str] = (),
+        max_expansions: int | None = None,
+        deadline_s: float | None = None,
+        protected: Collection[str] = (),
+        now_ms: int | None = None,
+        repair: bool = True,
+    ) -> Plan:
+        """Plan ``owner`` from ``start`` to ``goal`` and reserve it (see :class:`PlanRequest`
+        for the options and :meth:`submit` for ``protected``, ``now_ms`` and ``repair``)."""
+        request = PlanRequest(
+            owner=owner,
+            start=start,
+            goal=goal,
+            start_ms=start_ms,
+            goal_action=goal_action,
+            goal_hold_ms=goal_hold_ms,
+            start_action=start_action,
+            heading_to=heading_to,
+            carrying=carrying,
+            loaded_forbidden=frozenset(loaded_forbidden),
+            avoid=frozenset(avoid),
+            blocks=dict(blocks or {}),
+            slow=dict(slow or {}),
+            ignore_owners=frozenset(ignore_owners),
+            max_expansions=max_expansions,
+            deadline_s=deadline_s,
+        )
+        return self.submit(request, protected=protected, now_ms=now_ms, repair=repair)
+
+    def submit(
+        self,
+        request: PlanRequest,
+        *,
+        protected: Collection[str] = (),
+        now_ms: int | None = None,
+        repair: bool = True,
+    ) -> Plan:
+        """Replace the owner's reservations by a new plan for ``request`` and return it.
+
+        With ``repair``, a failed plan or one costing more than ``repair_factor`` times the
+        reservation-free optimum triggers the Hvězda et al. extension: robots whose
+        reservations overlap the new robot's optimal route are replanned after it (never the
+        ``protected`` owners, parked robots, or robots already under way at ``now_ms``,
+        default ``request.start_ms``); kept only if the sum of arrival times drops. On
+        failure the owner's previous reservations are restored and :class:`NoPlan` raised.
+        """
+        previous = self.release(request.owner)
+        plan: Plan | None = None
+        failure: NoPlan | None = None
+        try:
+            plan = self._plan(request, None)
+            self.reserve(plan)
+        except NoPlan as exc:
+            failure = exc
+        if repair and (
+            plan is None or plan.cost_ms > self.config.repair_factor * plan.free_optimum_ms
+        ):
+            now = request.start_ms if now_ms is None else now_ms
+            plan = self._repair(request, plan, frozenset(protected), now)
+        if plan is None:
+            if previous is not None:
+                self.reserve(previous)
+            assert failure is not None
+            raise failure
+        return plan
+
+    def replan(
+        self,
+        owner: str,
+        *,
+        start: str | None = None,
+        start_ms: int | None = None,
+        heading_to: str | None = None,
+        protected: Collection[str] = (),
+        repair: bool = False,
+    ) -> Plan:
+        """Plan ``owner``'s request again, from ``start`` at ``start_ms`` if given (e.g. where
+        the robot is now); keeps the old plan and raises :class:`NoPlan` if there is none."""
+        request = self.plans[owner].request
+        if start is not None:
+            request = dataclasses.replace(request, start=start, heading_to=heading_to)
+        if start_ms is not None:
+            request = dataclasses.replace(request, start_ms=start_ms)
+        return self.submit(request, protected=protected, now_ms=start_ms, repair=repair)
+
+    def _repair(
+        self, request: PlanRequest, current: Plan | None, protected: frozenset[str], now_ms: int
+    ) -> Plan | None:
+        config = self.config
+        deadline = time.perf_counter() + config.repair_budget_s
+        try:
+            _, footprint = self.free_optimum(request)
+        except NoPlan:
+            return current
+        tried: set[tuple[str, ...]] = set()
+        for iteration in range(1, config.repair_iterations + 1):
+            if time.perf_counter() > deadline:
+                break
+            ranked = self.influencers(footprint, request.owner, protected, now_ms)
+            victims = tuple(ranked[: iteration * config.repair_k])
+            if not victims or victims in tried:
+                break
+            tried.add(victims)
+            better = self._replan_with(request, current, victims, now_ms, deadline)
+            if better is not None:
+                current = better
+                if current.cost_ms <= config.repair_factor * current.free_optimum_ms:
+                    break
+        return current
+
+    def influencers(
+        self,
+        footprint: Iterable[Step],
+        owner: str,
+        protected: Collection[str] = (),
+        now_ms: int = -FOREVER,
+    ) -> list[str]:
+        """Owners whose reservations overlap ``footprint`` (steps of a route), most overlap
+        time first; only robots that may be replanned (see :meth:`submit`)."""
+        margin = self.config.margin_ms
+        score: dict[str, int] = defaultdict(int)
+        for step in footprint:
+            start, end = step.enter_ms, step.exit_ms + margin
+            for iv in self.timelines.overlapping(
+                step.resource, start, end, (Kind.PHYSICAL, Kind.CONFLICTING)
+            ):
+                if iv.owner != owner:
+                    score[iv.owner] += min(end, iv.end) - max(start, iv.start)
+        movable = [o for o in score if self._movable(o, protected, now_ms)]
+        return sorted(movable, key=lambda o: (-score[o], o))
+
+    def _movable(self, owner: str, protected: Collection[str], now_ms: int) -> bool:
+        plan = self.plans.get(owner)
+        if plan is None or owner in protected or len(plan.steps) < 3:
+            return False
+        return not is_lane(plan.steps[0].resource) and plan.steps[1].enter_ms > now_ms
+
+    def _replan_with(
+        self,
+        request: PlanRequest,
+        current: Plan | None,
+        victims: Sequence[str],
+        now_ms: int,
+        deadline: float,
+    ) -> Plan | None:
+        """Replan ``victims`` after the new robot; commit and return its plan if the sum of
+        arrival times drops, else restore the table and return None."""
+        saved = [self.plans[v] for v in victims]
+        before = sum(p.arrival_ms for p in saved)
+        before += current.arrival_ms if current is not None else FOREVER
+        for victim in victims:
+            self.release(victim)
+        if current is not None:
+            self.release(request.owner)
+        best: list[Plan] | None = None
+        first: Plan | None = None
+        try:
+            first = self._plan(request, deadline)
+        except NoPlan:
+            first = None
+        if first is not None:
+            self.reserve(first)
+            for order in _orders(saved):
+                plans = self._replan_in_order(order, now_ms, deadline)
+                if plans is not None and (best is None or _arrivals(plans) < _arrivals(best)):
+                    best = plans
+                if time.perf_counter() > deadline:
+                    break
+            self.release(request.owner)
+        if first is not None and best is not None and first.arrival_ms + _arrivals(best) < before:
+            for plan in (first, *best):
+                self.reserve(plan)
+            return first
+        for plan in saved:
+            self.reserve(plan)
+        if current is not None:
+            self.reserve(current)
+        return None
+
+    def _replan_in_order(
+        self, order: Sequence[Plan], now_ms: int, deadline: float
+    ) -> list[Plan] | None:
+        """Plan each of ``order`` again in turn; the table is left as found."""
+        made: list[Plan] = []
+        try:
+            for old in order:
+                again = dataclasses.replace(old.request, start_ms=max(old.request.start_ms, now_ms))
+                plan = self._plan(again, deadline)
+                self.reserve(plan)
+                made.append(plan)
+        except NoPlan:
+            return None
+        finally:
+            for plan in made:
+                self.release(plan.owner)
+        return made
+
+
+def _arrivals(plans: Iterable[Plan]) -> int:
+    return sum(p.arrival_ms for p in plans)
+
+
+def _orders(saved: Sequence[Plan]) -> list[tuple[Plan, ...]]:
+    """Replanning orders to try: all of them for up to three robots, else the influence order
+    and the original start order."""
+    if len(saved) <= 3:
+        return list(itertools.permutations(saved))
+    by_start = tuple(sorted(saved, key=lambda p: (p.request.start_ms, p.owner)))
+    return [tuple(saved)] if by_start == tuple(saved) else [tuple(saved), by_start]
+
+
+def to_timed_plan(
+    plan: Plan,
+    *,
+    plan_id: str,
+    robot_id: str | None = None,
+    job_id: str = "",
+    created_ms: int | None = None,
+) -> pb.TimedPlan:
+    """The protobuf TimedPlan of ``plan`` for robot ``robot_id`` (default: the owner)."""
+    message = pb.TimedPlan(
+        plan_id=plan_id,
+        robot_id=robot_id if robot_id is not None else plan.owner,
+        job_id=job_id,
+        created_ms=plan.start_ms if created_ms is None else created_ms,
+    )
+    for step in plan.steps:
+        message.steps.add(
+            resource=step.resource,
+            enter_ms=step.enter_ms,
+            exit_ms=step.exit_ms,
+            action=step.action,  # type: ignore[arg-type]
+        )
+    return message

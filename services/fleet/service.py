@@ -1,0 +1,152 @@
+"""The ``fleet`` service: the :class:`FleetManager` on the bus.
+
+It takes part in the simulator's clock as ``fleet`` (so lockstep runs wait for it); each
+tick it receives the robot states and simulator events published before the tick, the new
+orders and cancellations, runs one manager cycle and publishes the plans (reliable,
+blocking), the order statuses and its replan events, then acknowledges the tick.
+
+On start it asks the simulator for the world state (``@rpc/world_state``; the simulator may
+start later, so it keeps asking) and the gateway for the open orders (``@rpc/open_orders``;
+optional), so a restarted fleet manager re-plans every robot from where it stands and loses
+no order the gateway holds. It answers ``@rpc/fleet_orders`` with the status of every open
+order it knows.
+"""
+
+from __future__ import annotations
+
+import time
+
+from pydantic import Field
+
+from services.common.bus import QoS
+from services.common.clock import LockstepParticipant
+from services.common.layout import load_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.runtime import ServiceContext, service_context
+from services.common.settings import ServiceSettings
+from services.fleet.manager import FleetConfig, FleetManager, Outbox
+
+
+class FleetSettings(ServiceSettings):
+    """Settings of the fleet manager (env prefix ``AISLE_``)."""
+
+    layout: str = Field("default", description="the warehouse layout (the simulator's)")
+    world_timeout_s: float = Field(
+        0, ge=0, description="give up if the simulator does not answer in this time (0: wait)"
+    )
+
+
+def run_fleet(settings: FleetSettings) -> int:
+    """Run the fleet manager until stopped."""
+    with service_context("fleet", settings) as ctx:
+        layout = load_layout(settings.layout)
+        manager = FleetManager(layout, FleetConfig())
+        return FleetLoop(ctx, settings, manager).run()
+
+
+class FleetLoop:
+    """The tick loop of the fleet service."""
+
+    def __init__(self, ctx: ServiceContext, settings: FleetSettings, manager: FleetManager):
+        self.ctx, self.settings, self.manager = ctx, settings, manager
+        keys = ctx.keys
+        self.participant = LockstepParticipant(
+            ctx.bus,
+            "fleet",
+            inputs=[
+                (keys.robot_states(), pb.RobotStates),
+                (keys.events("rack_delivered"), pb.Event),
+                (keys.events("plan_rejected"), pb.Event),
+                (keys.orders_new(), pb.Order),
+                (keys.orders_cancel(), pb.OrderCancel),
+            ],
+        )
+        self._open_orders = pb.OrderStatusList()
+        self.requests = ctx.bus.serve_requests(keys.rpc("fleet"))
+        ctx.bus.serve(keys.rpc("fleet_orders"), lambda _params: self._open_orders)
+        ctx.health_counters = self._health
+
+    def _health(self) -> dict[str, int]:
+        manager = self.manager
+        return {
+            "robots": len(manager.robots),
+            "open_orders": len(self._open_orders.statuses),
+            "plans": len(manager.latencies_us),
+        }
+
+    def run(self) -> int:
+        ctx, manager = self.ctx, self.manager
+        self.participant.start()
+        snapshot = self._world_state()
+        if snapshot is None:
+            return 1
+        manager.sync_world(snapshot)
+        for reply in ctx.bus.query(ctx.keys.rpc("open_orders"), pb.OrderList, timeout=1.0):
+            for order in reply.message.orders:
+                manager.add_order(order)
+        ctx.log.info(
+            "world synced", extra={"robots": len(manager.robots), "orders": len(manager.jobs)}
+        )
+        states = snapshot.robots
+        while not ctx.stopping.is_set():
+            # Requests made during tick k are answered after tick k's work and before tick
+            # k+1 (which cannot come before the requester acknowledged k): deterministic.
+            self._serve_requests()
+            step = self.participant.next_tick(timeout=0.02)
+            if step is None:
+                continue
+            tick, inputs = step
+            events: list[pb.Event] = []
+            for item in inputs:
+                message = item.message
+                if isinstance(message, pb.RobotStates):
+                    states = message
+                elif isinstance(message, pb.Event):
+                    events.append(message)
+                elif isinstance(message, pb.Order):
+                    manager.add_order(message)
+                elif isinstance(message, pb.OrderCancel):
+                    manager.cancel(message.order_id, message.reason or "cancelled")
+            manager.observe(states, events)
+            self._publish(manager.step(int(tick.sim_ms)))
+            self.participant.ack(tick)
+        return 0
+
+    def _serve_requests(self) -> None:
+        bus = self.ctx.bus
+        while (taken := bus.next_request(self.requests, pb.FleetRequest)) is not None:
+            query, request = taken
+            reply = self.manager.handle(request)  # type: ignore[arg-type]
+            bus.reply(query, reply)
+            if not reply.ok:
+                self.ctx.log.info(
+                    "request failed",
+                    extra={"kind": request.WhichOneof("kind"), "error": reply.error},
+                )
+
+    def _world_state(self) -> pb.WorldSnapshot | None:
+        ctx = self.ctx
+        deadline = time.monotonic() + (self.settings.world_timeout_s or float("inf"))
+        while not ctx.stopping.is_set() and time.monotonic() < deadline:
+            replies = ctx.bus.query(ctx.keys.rpc("world_state"), pb.WorldSnapshot, timeout=1.0)
+            if replies:
+                return replies[0].message  # type: ignore[return-value]
+            ctx.log.info("waiting for the simulator's world state")
+            ctx.stopping.wait(0.5)
+        ctx.log.error("the simulator never answered")
+        return None
+
+    def _publish(self, out: Outbox) -> None:
+        bus, keys = self.ctx.bus, self.ctx.keys
+        for command in out.commands:
+            bus.publish(keys.robot_command(command.robot_id), command, QoS.COMMAND)
+        for plan in out.plans:
+            bus.publish(keys.plan(plan.robot_id), plan, QoS.COMMAND)
+        for status in out.statuses:
+            bus.publish(keys.order_status(status.order_id), status, QoS.EVENT)
+        for event in out.events:
+            bus.publish(keys.events(event.WhichOneof("kind") or "unknown"), event, QoS.EVENT)
+        if out.statuses:
+            self._open_orders = pb.OrderStatusList(
+                statuses=[job.log[-1] for job in self.manager.open_orders() if job.log]
+            )

@@ -1,0 +1,314 @@
+"""Owner-tagged interval timelines of the resource graph (pure: no zenoh).
+
+Times are integer milliseconds and every interval is half-open, ``[start, end)``. Each resource
+has up to four timelines (:class:`Kind`):
+
+* ``physical``: who occupies the resource;
+* ``conflicting``: the resource is unusable because a resource that conflicts with it is
+  occupied. :meth:`ResourceTimelines.reserve` writes both at once: reserving ``[a, b)`` on ``r``
+  writes ``physical(r)`` and ``conflicting(r')`` for every ``r'`` in ``conflicts[r]``;
+* ``block``: hard blocks, e.g. safety region 2 around a human (owner ``"human:h1"``) or a
+  robot; robots are never planned into them;
+* ``slow``: safety region 3, where robots must drive slowly (a speed limit, not a block).
+
+**Clearance margin.** Half-open intervals that merely meet would let a robot enter a resource
+the very millisecond another one leaves it (zero-gap tailgating), and robots run a few control
+cycles late. Every reservation therefore extends ``margin_ms`` past the step's exit:
+reserving the step ``[enter, exit)`` writes ``[enter, exit + margin)``. Blocks and slow zones
+are written as given.
+
+**Windows.** The free windows of a resource are the maximal gaps of the union of its physical,
+conflicting and block intervals (plus its slow intervals for a fast traversal), ignoring the
+intervals of given owners (the agent being planned). :class:`Windows` stores them as the
+*usable* ranges: a step ``[enter, exit)`` can be reserved iff ``start <= enter`` and
+``exit <= last`` for one window, i.e. ``exit + margin`` does not pass the gap's end.
+
+An owner index (``owner -> [(resource, kind, interval)]``) makes removing an owner's
+intervals O(plan length).
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections import defaultdict
+from collections.abc import Collection, Iterable, Iterator, Mapping
+from enum import StrEnum
+from typing import NamedTuple
+
+FOREVER = 2**62
+"""A time later than any real one (ms): the end of the last window of every resource."""
+
+DEFAULT_MARGIN_MS = 500
+"""Default clearance margin added past every reserved step's exit (see ``docs/planner.md``)."""
+
+
+class Kind(StrEnum):
+    """The timelines a resource has."""
+
+    PHYSICAL = "physical"
+    CONFLICTING = "conflicting"
+    BLOCK = "block"
+    SLOW = "slow"
+
+
+BUSY_KINDS = (Kind.PHYSICAL, Kind.CONFLICTING, Kind.BLOCK)
+"""The timelines a robot must keep out of."""
+
+
+class Interval(NamedTuple):
+    """An owner's half-open interval ``[start, end)`` in milliseconds."""
+
+    start: int
+    end: int
+    owner: str
+
+
+class Entry(NamedTuple):
+    """One interval an owner holds: where, on which timeline, when."""
+
+    resource: str
+    kind: Kind
+    interval: Interval
+
+
+class Windows(NamedTuple):
+    """Usable free windows of a resource, sorted and disjoint.
+
+    A step ``[enter, exit)`` fits window ``i`` iff ``starts[i] <= enter`` and
+    ``exit <= lasts[i]`` (``lasts[i]`` is the gap's end minus the margin).
+    """
+
+    starts: list[int]
+    lasts: list[int]
+
+
+ALWAYS_FREE = Windows([-FOREVER], [FOREVER])
+"""The windows of a resource nobody uses."""
+
+
+class Timeline:
+    """Intervals of one resource and kind, sorted by ``(start, end, owner)``; overlaps allowed."""
+
+    __slots__ = ("_items", "_longest")
+
+    def __init__(self) -> None:
+        self._items: list[Interval] = []
+        self._longest = 0
+
+    def add(self, interval: Interval) -> None:
+        """Insert ``interval`` (kept sorted; O(log n) search plus the list insert)."""
+        if interval.end < interval.start:
+            raise ValueError(f"interval ends before it starts: {interval}")
+        bisect.insort(self._items, interval)
+        self._longest = max(self._longest, interval.end - interval.start)
+
+    def remove(self, interval: Interval) -> None:
+        """Remove one occurrence of ``interval``; KeyError if it is not there."""
+        i = bisect.bisect_left(self._items, interval)
+        if i == len(self._items) or self._items[i] != interval:
+            raise KeyError(interval)
+        del self._items[i]
+
+    def overlapping(self, start: int, end: int) -> Iterator[Interval]:
+        """The intervals that overlap ``[start, end)``, in order."""
+        items = self._items
+        i = bisect.bisect_left(items, (start - self._longest,))
+        for interval in items[i:]:
+            if interval.start >= end:
+                break
+            if interval.end > start:
+                yield interval
+
+    def prune(self, before_ms: int) -> list[Interval]:
+        """Drop the intervals that end at or before ``before_ms``; returns them."""
+        gone = [iv for iv in self._items if iv.end <= before_ms]
+        if gone:
+            self._items = [iv for iv in self._items if iv.end > before_ms]
+            self._longest = max((iv.end - iv.start for iv in self._items), default=0)
+        return gone
+
+    def __iter__(self) -> Iterator[Interval]:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def usable_windows(intervals: Iterable[tuple[int, int]], margin_ms: int) -> Windows:
+    """The usable windows left free by ``intervals`` (``(start, end)`` pairs sorted by start).
+
+    A gap ``[g0, g1)`` yields the window ``(g0, g1 - margin_ms)`` when that is not empty: a
+    step entering at ``g0`` or later and leaving by ``g1 - margin_ms`` fits with its margin.
+    """
+    starts: list[int] = []
+    lasts: list[int] = []
+    cursor = -FOREVER
+    for start, end in intervals:
+        if start > cursor and start - margin_ms >= cursor:
+            starts.append(cursor)
+            lasts.append(start - margin_ms)
+        cursor = max(cursor, end)
+    starts.append(cursor)
+    lasts.append(FOREVER)
+    return Windows(starts, lasts)
+
+
+class ResourceTimelines:
+    """The timelines of every resource, an owner index and a window cache.
+
+    ``conflicts`` maps each resource to the resources it conflicts with (not itself), e.g.
+    :attr:`services.common.resources.ResourceGraph.conflicts`.
+    """
+
+    def __init__(
+        self, conflicts: Mapping[str, Collection[str]], margin_ms: int = DEFAULT_MARGIN_MS
+    ) -> None:
+        if margin_ms < 0:
+            raise ValueError(f"margin_ms must be >= 0, got {margin_ms}")
+        self.conflicts = conflicts
+        self.margin_ms = margin_ms
+        self._lines: dict[tuple[str, Kind], Timeline] = {}
+        self._entries: dict[str, list[Entry]] = defaultdict(list)
+        self._cache: dict[tuple[str, bool], Windows] = {}
+
+    # writing -------------------------------------------------------------------------------
+    def reserve(self, owner: str, resource: str, enter_ms: int, exit_ms: int) -> None:
+        """Reserve the step ``[enter_ms, exit_ms)`` of ``owner`` on ``resource``.
+
+        Writes ``[enter_ms, exit_ms + margin)`` on the resource's physical timeline and on the
+        conflicting timeline of every resource it conflicts with. No check is made here.
+        """
+        interval = Interval(enter_ms, exit_ms + self.margin_ms, owner)
+        self._add(resource, Kind.PHYSICAL, interval)
+        for other in self.conflicts[resource]:
+            self._add(other, Kind.CONFLICTING, interval)
+
+    def block(self, owner: str, resource: str, start_ms: int, end_ms: int) -> None:
+        """Hard-block ``resource`` for ``[start_ms, end_ms)`` (safety regions 1 and 2)."""
+        self._add(resource, Kind.BLOCK, Interval(start_ms, end_ms, owner))
+
+    def slow(self, owner: str, resource: str, start_ms: int, end_ms: int) -> None:
+        """Mark ``resource`` as a slow zone for ``[start_ms, end_ms)`` (safety region 3)."""
+        self._add(resource, Kind.SLOW, Interval(start_ms, end_ms, owner))
+
+    def remove_owner(self, owner: str) -> int:
+        """Remove every interval of ``owner`` (all kinds); returns how many were removed."""
+        entries = self._entries.pop(owner, [])
+        for resource, kind, interval in entries:
+            self._lines[resource, kind].remove(interval)
+            self._invalidate(resource)
+        return len(entries)
+
+    def prune(self, before_ms: int) -> int:
+        """Forget every interval that ends at or before ``before_ms``; returns the count."""
+        gone: set[tuple[str, Kind, Interval]] = set()
+        for (resource, kind), line in self._lines.items():
+            dropped = line.prune(before_ms)
+            if dropped:
+                self._invalidate(resource)
+                gone.update((resource, kind, iv) for iv in dropped)
+        for owner in list(self._entries):
+            kept = [e for e in self._entries[owner] if e not in gone]
+            if kept:
+                self._entries[owner] = kept
+            else:
+                del self._entries[owner]
+        return len(gone)
+
+    def _add(self, resource: str, kind: Kind, interval: Interval) -> None:
+        line = self._lines.get((resource, kind))
+        if line is None:
+            line = self._lines[resource, kind] = Timeline()
+        line.add(interval)
+        self._entries[interval.owner].append(Entry(resource, kind, interval))
+        self._invalidate(resource)
+
+    def _invalidate(self, resource: str) -> None:
+        self._cache.pop((resource, False), None)
+        self._cache.pop((resource, True), None)
+
+    # reading -------------------------------------------------------------------------------
+    def entries(self, owner: str) -> list[Entry]:
+        """The intervals ``owner`` holds (a copy)."""
+        return list(self._entries.get(owner, ()))
+
+    def owners(self) -> set[str]:
+        """Every owner holding at least one interval."""
+        return set(self._entries)
+
+    def resources_of(self, owners: Iterable[str]) -> set[str]:
+        """The resources on which any of ``owners`` holds an interval."""
+        return {e.resource for owner in owners for e in self._entries.get(owner, ())}
+
+    def timeline(self, resource: str, kind: Kind) -> list[Interval]:
+        """The intervals of one timeline of ``resource``, sorted (a copy)."""
+        line = self._lines.get((resource, kind))
+        return list(line) if line is not None else []
+
+    def has(self, resource: str, kind: Kind) -> bool:
+        """Whether ``resource`` has any interval on its ``kind`` timeline."""
+        line = self._lines.get((resource, kind))
+        return line is not None and len(line) > 0
+
+    def overlapping(
+        self, resource: str, start_ms: int, end_ms: int, kinds: Iterable[Kind] = BUSY_KINDS
+    ) -> list[Interval]:
+        """The intervals of ``kinds`` on ``resource`` that overlap ``[start_ms, end_ms)``."""
+        found: list[Interval] = []
+        for kind in kinds:
+            line = self._lines.get((resource, kind))
+            if line is not None:
+                found.extend(line.overlapping(start_ms, end_ms))
+        return found
+
+    def is_free(
+        self, resource: str, enter_ms: int, exit_ms: int, ignore: Collection[str] = ()
+    ) -> bool:
+        """Whether the step ``[enter_ms, exit_ms)`` (plus margin) can be reserved on ``resource``
+        without overlapping a physical, conflicting or block interval of another owner."""
+        end = exit_ms + self.margin_ms
+        return all(iv.owner in ignore for iv in self.overlapping(resource, enter_ms, end))
+
+    def windows(
+        self,
+        resource: str,
+        *,
+        ignore: Collection[str] = (),
+        extra: Iterable[tuple[int, int]] = (),
+        include_slow: bool = False,
+        min_duration_ms: int = 0,
+    ) -> Windows:
+        """The usable free windows of ``resource`` (see :class:`Windows`).
+
+        ``ignore``: owners whose intervals do not count (the agent being planned).
+        ``extra``: additional busy ``(start, end)`` intervals for this query only.
+        ``include_slow``: treat slow-zone intervals as busy too (for a fast traversal).
+        ``min_duration_ms``: keep only windows that can hold a step at least this long.
+        Queries without ``ignore`` and ``extra`` are cached until the resource changes.
+        """
+        extra = list(extra)
+        cacheable = not ignore and not extra
+        key = (resource, include_slow)
+        found = self._cache.get(key) if cacheable else None
+        if found is None:
+            kinds = (*BUSY_KINDS, Kind.SLOW) if include_slow else BUSY_KINDS
+            spans = [
+                (iv.start, iv.end)
+                for kind in kinds
+                if (line := self._lines.get((resource, kind))) is not None
+                for iv in line
+                if iv.owner not in ignore
+            ]
+            spans.extend(extra)
+            spans.sort()
+            found = usable_windows(spans, self.margin_ms)
+            if cacheable:
+                self._cache[key] = found
+        if min_duration_ms > 0:
+            pairs = [
+                (s, last)
+                for s, last in zip(found.starts, found.lasts, strict=True)
+                if last - s >= min_duration_ms
+            ]
+            found = Windows([s for s, _ in pairs], [last for _, last in pairs])
+        return found

@@ -1,0 +1,136 @@
+"""The requests the human-aware planner makes of the fleet manager (a real planner, no bus)."""
+
+from __future__ import annotations
+
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.resources import lane_id
+from services.fleet.manager import FleetManager
+from services.sim.world import World
+from tests.unit.sim.corridor import corridor, scenario
+
+
+def setup(robots: dict[str, str]):
+    layout = corridor()
+    world = World(layout, scenario(robots))
+    fleet = FleetManager(layout, graph=world.graph)
+    fleet.sync_world(world.snapshot())
+    return layout, world, fleet
+
+
+def cycle(world: World, fleet: FleetManager, n: int = 1) -> list:
+    outs = []
+    events: list = []
+    for _ in range(n):
+        fleet.observe(world.robot_states(), events)
+        out = fleet.step(world.t_ms)
+        for command in out.commands:
+            world.apply_command(command)
+        for plan in out.plans:
+            assert world.apply_plan(plan), plan
+        events = world.step().events
+        outs.append(out)
+    return outs
+
+
+def windows(resources: list[str], start: int, end: int) -> list[pb.PlanStep]:
+    return [pb.PlanStep(resource=r, enter_ms=start, exit_ms=end) for r in resources]
+
+
+def request(fleet: FleetManager, world: World, **kind) -> pb.FleetReply:
+    """A request as the service handles it: between two cycles, with the fleet's view of the
+    world as of the last published states."""
+    fleet.observe(world.robot_states(), [])
+    return fleet.handle(pb.FleetRequest(request_id="q", **kind))
+
+
+def test_interrupt_holds_robots_until_told_to_replan():
+    _layout, world, fleet = setup({"r1": "a3"})
+    cycle(world, fleet, 5)  # r1 is not at a charger: it is planned home
+    assert fleet.robots["r1"].plan_id
+    reply = request(fleet, world, interrupt=pb.InterruptRobots(all=True, reason="human"))
+    assert reply.ok and list(reply.robot_ids) == ["r1"]
+    outs = cycle(world, fleet, 30)
+    assert not any(o.plans for o in outs), "held robots get no plan"
+    assert world.robots["r1"].plan_id == "" and world.robots["r1"].speed == 0.0
+    reply = request(fleet, world, replan=pb.ReplanRobots(all_held=True))
+    assert reply.ok and list(reply.robot_ids) == ["r1"]
+    cycle(world, fleet, 100)
+    assert world.robots["r1"].node in ("a0", "a1")
+
+
+def test_a_human_window_makes_a_robot_yield():
+    _layout, world, fleet = setup({"r1": "a8"})
+    cycle(world, fleet, 2)
+    plan = fleet.table.plans["r1"]
+    through = [s for s in plan.steps if s.resource == "a5"]
+    assert through, "r1 drives home through a5"
+    start, end = through[0].enter_ms - 2000, through[0].exit_ms + 4000
+    human = windows(["a4", lane_id("a4", "a5"), "a5", lane_id("a5", "a6"), "a6"], start, end)
+    reply = request(fleet, world, human_windows=pb.HumanWindows(human_id="w1", windows=human))
+    assert reply.ok and list(reply.robot_ids) == ["r1"]
+    new = fleet.table.plans["r1"]
+    for step in new.steps:
+        if step.resource in {w.resource for w in human}:
+            assert step.exit_ms <= start or step.enter_ms >= end, step
+    cycle(world, fleet, 150)
+    assert world.counters.collisions == 0
+    request(fleet, world, clear_human=pb.ClearHuman(human_id="w1"))
+
+
+def test_evasion_moves_a_robot_off_the_aisle_the_human_needs():
+    _layout, world, fleet = setup({"r1": "a5"})
+    cycle(world, fleet, 1)
+    aisle = [
+        "a3",
+        "a4",
+        "a5",
+        "a6",
+        "a7",
+        lane_id("a3", "a4"),
+        lane_id("a4", "a5"),
+        lane_id("a5", "a6"),
+        lane_id("a6", "a7"),
+    ]
+    now = world.t_ms
+    reply = request(
+        fleet,
+        world,
+        evade=pb.EvadeHuman(
+            human_id="w1", windows=windows(aisle, now + 8000, now + 30000), robot_ids=["r1"]
+        ),
+    )
+    assert reply.ok, reply.error
+    goal = fleet.robots["r1"].goal
+    assert goal not in aisle
+    assert goal not in {c for r in aisle for c in fleet.graph.conflicts[r]}
+    cycle(world, fleet, 80)
+    assert world.robots["r1"].node == goal
+
+
+def test_evasion_is_all_or_nothing():
+    _layout, world, fleet = setup({"r1": "a5"})
+    cycle(world, fleet, 1)
+    before = fleet.table.plans["r1"]
+    everything = list(fleet.graph.lengths)
+    now = world.t_ms
+    reply = request(
+        fleet,
+        world,
+        evade=pb.EvadeHuman(
+            human_id="w1", windows=windows(everything, now, now + 60000), robot_ids=["r1"]
+        ),
+    )
+    assert not reply.ok and list(reply.failed) == ["r1"] and "r1" in reply.error
+    assert fleet.table.plans["r1"] is before
+    assert "human:w1" not in fleet.table.timelines.owners()
+
+
+def test_unknown_things_get_an_explicit_failure():
+    _layout, world, fleet = setup({"r1": "a5"})
+    reply = request(
+        fleet, world, human_windows=pb.HumanWindows(human_id="w1", windows=windows(["zz"], 0, 10))
+    )
+    assert not reply.ok and "zz" in reply.error
+    reply = request(fleet, world, replan=pb.ReplanRobots(robot_ids=["nobody"]))
+    assert not reply.ok and "nobody" in reply.error
+    assert not fleet.handle(pb.FleetRequest(request_id="e")).ok

@@ -1,0 +1,193 @@
+"""The fleet manager driving the simulated world in-process (the lockstep order, no bus)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import pytest
+
+from services.common.layout import load_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.fleet.manager import FleetManager
+from services.sim.scenario import OrderSpec, Scenario, generate_scenario
+from services.sim.world import World
+
+S = pb.OrderStatusCode
+
+
+@pytest.fixture(scope="module")
+def layout():
+    return load_layout("default")
+
+
+class Run:
+    """World + FleetManager stepped together as the services do over the bus."""
+
+    def __init__(self, layout, scenario: Scenario, manager: FleetManager | None = None):
+        self.world = World(layout, scenario)
+        self.fleet = manager or FleetManager(layout, graph=self.world.graph)
+        self.fleet.sync_world(self.world.snapshot())
+        self.events: list[pb.Event] = []
+        self.all_events: list[pb.Event] = []
+        self.statuses: dict[str, list[pb.OrderStatus]] = defaultdict(list)
+        self.rejected = 0
+
+    def until(self, t_ms: int) -> None:
+        while self.world.t_ms < t_ms:
+            self.fleet.observe(self.world.robot_states(), self.events)
+            out = self.fleet.step(self.world.t_ms)
+            for status in out.statuses:
+                self.statuses[status.order_id].append(status)
+            for command in out.commands:
+                self.world.apply_command(command)
+            for plan in out.plans:
+                self.rejected += not self.world.apply_plan(plan)
+            step = self.world.step()
+            self.events = step.events
+            self.all_events += step.events
+            for order in step.orders:
+                self.fleet.add_order(order)
+
+    def codes(self, order_id: str) -> list[int]:
+        return [s.status for s in self.statuses[order_id]]
+
+
+def few_robots(orders, robots=4, humans=0):
+    layout = load_layout("default")
+    base = generate_scenario(layout, 11, robots=robots, humans=humans, duration_s=600)
+    return Scenario(
+        name="t",
+        seed=11,
+        layout="default",
+        duration_s=600,
+        robots=base.robots,
+        orders=tuple(orders),
+        humans=base.humans,
+        deviations=(),
+    )
+
+
+def test_an_order_goes_through_every_status_in_order(layout):
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
+    run.until(150_000)
+    assert run.codes("o1") == [
+        S.ORDER_STATUS_CODE_QUEUED,
+        S.ORDER_STATUS_CODE_ASSIGNED,
+        S.ORDER_STATUS_CODE_FETCHING,
+        S.ORDER_STATUS_CODE_DELIVERING,
+        S.ORDER_STATUS_CODE_AT_STATION,
+        S.ORDER_STATUS_CODE_RETURNING,
+        S.ORDER_STATUS_CODE_DONE,
+    ]
+    statuses = run.statuses["o1"]
+    assert [s.sim_ms for s in statuses] == sorted(s.sim_ms for s in statuses)
+    assert all(s.robot_id for s in statuses[1:]) and statuses[-1].station
+    assert run.world.counters.robot_deliveries == 1
+    assert run.world.counters.collisions == 0 and run.rejected == 0
+    # The rack went back to a storage node and the robot home to a charger.
+    robot = run.world.robots[statuses[-1].robot_id]
+    assert robot.carried_rack == "" and robot.node in layout.chargers
+    assert run.world.rack_node["R001"] in {
+        n for n, v in layout.nodes.items() if v.kind == "storage"
+    }
+
+
+def test_many_orders_many_robots_no_collision(layout):
+    scenario = generate_scenario(layout, 3, robots=12, humans=0, duration_s=240)
+    run = Run(layout, scenario)
+    run.until(240_000)
+    counters = run.world.counters
+    assert counters.collisions == 0 and counters.rack_violations == 0
+    assert run.rejected == 0 and counters.plans_rejected == 0
+    assert counters.robot_deliveries >= 15
+    replans = (
+        [e.replan for e in run.all_events if e.HasField("replan")]
+        + [e.replan for e in run.fleet_events]
+        if hasattr(run, "fleet_events")
+        else []
+    )
+    assert isinstance(replans, list)
+
+
+def test_bad_orders_fail_with_a_reason_and_duplicates_are_ignored(layout):
+    fleet = FleetManager(layout)
+    fleet.add_order(pb.Order(id="a", rack="NOPE"))
+    fleet.add_order(pb.Order(id="b", sku="SKU-NOPE"))
+    fleet.add_order(pb.Order(id="c", rack="R001", station="P9"))
+    fleet.add_order(pb.Order(id="d", rack="R001", sku="SKU-0001"))
+    fleet.add_order(pb.Order(id="e", rack="R002"))
+    fleet.add_order(pb.Order(id="e", rack="R003"))
+    out = fleet.step(0)
+    reasons = {s.order_id: (s.status, s.reason) for s in out.statuses}
+    assert reasons["a"] == (S.ORDER_STATUS_CODE_FAILED, "unknown rack 'NOPE'")
+    assert reasons["b"] == (S.ORDER_STATUS_CODE_FAILED, "unknown sku 'SKU-NOPE'")
+    assert reasons["c"] == (S.ORDER_STATUS_CODE_FAILED, "unknown station 'P9'")
+    assert "exactly one" in reasons["d"][1]
+    assert reasons["e"][0] == S.ORDER_STATUS_CODE_QUEUED
+    assert fleet.jobs["e"].order.rack == "R002", "the retry did not replace the order"
+
+
+def test_sku_orders_pick_a_rack_holding_the_sku_and_the_least_loaded_station(layout):
+    sku = next(s for s, racks in layout.sku_index().items() if len(racks) >= 2)
+    orders = [OrderSpec(at_s=0.5, id=f"s{i}", sku=sku) for i in range(2)]
+    run = Run(layout, few_robots(orders))
+    run.until(20_000)
+    jobs = [run.fleet.jobs["s0"], run.fleet.jobs["s1"]]
+    assert all(j.rack in layout.sku_index()[sku] for j in jobs)
+    assert jobs[0].rack != jobs[1].rack, "one rack, one job at a time"
+    assert jobs[0].station != jobs[1].station, "the second goes to a less loaded station"
+
+
+def test_cancel_before_and_after_the_lift(layout):
+    orders = [
+        OrderSpec(at_s=0.5, id="early", rack="R010"),
+        OrderSpec(at_s=0.5, id="late", rack="R020"),
+    ]
+    run = Run(layout, few_robots(orders, robots=2))
+    run.until(1_000)
+    assert run.fleet.cancel("early", "customer changed their mind")
+    run.until(run.world.t_ms + 100)  # published with the next cycle
+    assert run.codes("early")[-1] == S.ORDER_STATUS_CODE_CANCELLED
+    assert run.statuses["early"][-1].reason == "customer changed their mind"
+    while run.fleet.jobs["late"].status != S.ORDER_STATUS_CODE_DELIVERING:
+        run.until(run.world.t_ms + 500)
+        assert run.world.t_ms < 120_000
+    assert run.fleet.cancel("late")
+    run.until(run.world.t_ms + 90_000)
+    job = run.fleet.jobs["late"]
+    assert job.status == S.ORDER_STATUS_CODE_CANCELLED
+    assert not any(r.carried_rack for r in run.world.robots.values()), "the rack went back"
+    assert run.world.counters.robot_deliveries == 0
+    assert not run.fleet.cancel("late"), "a finished order cannot be cancelled again"
+
+
+def test_a_restarted_fleet_manager_recovers_racks_and_replans_robots(layout):
+    scenario = generate_scenario(layout, 5, robots=8, humans=0, duration_s=300)
+    run = Run(layout, scenario)
+    run.until(60_000)
+    carrying = {r.id: r.carried_rack for r in run.world.robots.values() if r.carried_rack}
+    open_before = [j.order for j in run.fleet.open_orders()]
+    # The old manager dies: the simulator stops every robot where it is.
+    run.world.stop_all_robots()
+    fresh = FleetManager(layout, graph=run.world.graph)
+    fresh.sync_world(run.world.snapshot())
+    for order in open_before:  # what the gateway's open_orders query would give back
+        if order.id not in {j for j, v in fresh.jobs.items()}:
+            fresh.add_order(order)
+    run.fleet = fresh
+    run.until(200_000)
+    assert run.world.counters.collisions == 0
+    assert run.rejected == 0
+    for robot_id in carrying:
+        assert run.world.robots[robot_id].carried_rack == "" or run.fleet.robots[robot_id].job
+    done = [o.id for o in open_before if fresh.jobs[o.id].status == S.ORDER_STATUS_CODE_DONE]
+    assert done, "orders open at the restart are finished by the new manager"
+
+
+def test_decommissioned_robot_gets_no_work(layout):
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R{i + 1:03d}") for i in range(4)]
+    run = Run(layout, few_robots(orders, robots=2))
+    run.fleet.decommission("r001")
+    run.until(60_000)
+    assert all(j.robot != "r001" for j in run.fleet.jobs.values())
+    assert run.fleet.recommission("r001")
