@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 
-from services.common.bus import Bus, Inbox, Received, open_session, zenoh_config
+from services.common.bus import Bus, Inbox, Received, RequestFailed, open_session, zenoh_config
 from services.common.keys import Keys
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.settings import ServiceSettings
@@ -69,3 +70,63 @@ def test_orders_are_delivered_without_collision_and_statuses_are_published(route
         assert pb.REPLAN_CAUSE_NEW_JOB in causes
     finally:
         session.close()
+
+
+def test_requests_get_replies_and_malformed_ones_an_error(router, site):
+    session = open_session(zenoh_config(ServiceSettings(site=site, connect=[router])))
+    fleet = spawn(aisle_cmd("fleet", "--connect", router, "--site", site))
+    sim = spawn(
+        aisle_cmd(
+            "sim",
+            "--connect",
+            router,
+            "--site",
+            site,
+            "--robots",
+            "4",
+            "--humans",
+            "0",
+            "--speed",
+            "2",
+        )
+    )
+    try:
+        bus = Bus(session, Keys(site))
+        key = bus.keys.rpc("fleet")
+        reply = None
+        for _ in range(40):  # the fleet answers once it has the world state
+            try:
+                reply = bus.request(
+                    key,
+                    pb.FleetRequest(
+                        request_id="1", interrupt=pb.InterruptRobots(all=True, reason="test")
+                    ),
+                    pb.FleetReply,
+                    timeout=1.0,
+                )
+                break
+            except RequestFailed:
+                time.sleep(0.25)  # no queryable yet: zenoh answers "nobody" at once
+        assert reply is not None and reply.ok and reply.request_id == "1"
+        assert sorted(reply.robot_ids) == ["r001", "r002", "r003", "r004"]
+        reply = bus.request(
+            key,
+            pb.FleetRequest(request_id="2", replan=pb.ReplanRobots(robot_ids=["nobody"])),
+            pb.FleetReply,
+        )
+        assert not reply.ok and "nobody" in reply.error
+        with pytest.raises(RequestFailed, match="bad request"):
+            bus.request(key, pb.Order(id="not a request"), pb.FleetReply)
+        assert fleet.poll() is None
+    finally:
+        stop(sim)
+        stop(fleet)
+        session.close()
+    with pytest.raises(RequestFailed, match="no reply"):
+        other = open_session(zenoh_config(ServiceSettings(site=site, connect=[router])))
+        try:
+            Bus(other, Keys(site)).request(
+                key, pb.FleetRequest(request_id="3"), pb.FleetReply, timeout=0.5
+            )
+        finally:
+            other.close()
