@@ -28,6 +28,7 @@ Choices where the notes leave room:
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import itertools
 import logging
@@ -46,6 +47,7 @@ from services.fleet.planner import (
     PlanRequest,
     ReservationConflict,
     ReservationTable,
+    Step,
     to_timed_plan,
 )
 
@@ -435,7 +437,7 @@ class FleetManager:
             )
             try:
                 plan = self.table.submit(attempt, now_ms=self.now_ms, repair=False)
-            except NoPlan:
+            except (NoPlan, ReservationConflict):
                 continue
             view.evading = True
             self._send(
@@ -459,8 +461,16 @@ class FleetManager:
         self._assign()
         for view in self._robots():
             self._keep_reserved(view)
+        return self.flush()
+
+    def flush(self) -> Outbox:
+        """What was produced since the last flush (by :meth:`step` or :meth:`handle`).
+
+        The service publishes it at once, so that plans made for a request reach the
+        simulator before the requester acknowledges the tick.
+        """
         out, self._out = self._out, Outbox()
-        # A robot stopped and replanned in one cycle needs only the new plan (which replaces
+        # A robot stopped and replanned in one go needs only the new plan (which replaces
         # the old one); the stop would otherwise be applied after it and cancel it.
         planned = {plan.robot_id for plan in out.plans}
         out.commands = [c for c in out.commands if c.robot_id not in planned]
@@ -632,6 +642,9 @@ class FleetManager:
         except NoPlan as exc:
             self._failed(view, exc.reason)
             return False
+        except ReservationConflict as exc:  # its old reservation no longer fits either
+            self._failed(view, str(exc))
+            return False
         latency_us = int((time.perf_counter() - started) * 1e6)
         self.latencies_us.append(latency_us)
         view.mode = "busy" if job is not None and job.phase != Phase.DONE else "free"
@@ -690,13 +703,31 @@ class FleetManager:
         """Keep the node a robot stands on reserved (it is not going anywhere now)."""
         if is_lane(view.resource) or not view.resource:
             return
+        self._hold_place(view, view.resource)
+
+    def _hold_place(self, view: RobotView, resource: str) -> None:
+        """Reserve ``resource`` for a robot that is physically there now. Humans' windows do
+        not bind it (where a robot *is* is a fact; the human-aware planner moves it), other
+        robots' reservations do: a conflict there is logged (someone was planned through)."""
+        start, end = self.now_ms, self.now_ms + self.config.park_ms
+        humans = frozenset(o for o in self.table.timelines.owners() if o.startswith("human:"))
+        request = PlanRequest(
+            view.id, resource, resource, start, goal_hold_ms=end - start, ignore_owners=humans
+        )
+        plan = Plan(
+            view.id, (Step(resource, start, end, pb.STEP_ACTION_HOLD),), start, start, 0, 0, request
+        )
+        previous = self.table.release(view.id)
         try:
-            self.table.park(view.id, view.resource, self.now_ms, self.now_ms + self.config.park_ms)
+            self.table.reserve(plan)
         except ReservationConflict as exc:
             log.warning(
                 "cannot reserve where a robot stands",
-                extra={"robot": view.id, "node": view.resource, "detail": str(exc)},
+                extra={"robot": view.id, "resource": resource, "detail": str(exc)},
             )
+            if previous is not None:
+                with contextlib.suppress(ReservationConflict):
+                    self.table.reserve(previous)
 
     def _stand_firm(self, view: RobotView, cause: int) -> None:
         """The robot stays where it physically is for now: stop it, reserve its resource,

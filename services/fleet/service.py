@@ -91,6 +91,7 @@ class FleetLoop:
         while not ctx.stopping.is_set():
             # Requests made during tick k are answered after tick k's work and before tick
             # k+1 (which cannot come before the requester acknowledged k): deterministic.
+            # Their plans are published before the reply, so before the requester's ack.
             self._serve_requests()
             step = self.participant.next_tick(timeout=0.02)
             if step is None:
@@ -117,6 +118,7 @@ class FleetLoop:
         while (taken := bus.next_request(self.requests, pb.FleetRequest)) is not None:
             query, request = taken
             reply = self.manager.handle(request)  # type: ignore[arg-type]
+            self._publish(self.manager.flush())  # before the reply: see FleetManager.flush
             bus.reply(query, reply)
             if not reply.ok:
                 self.ctx.log.info(

@@ -666,7 +666,7 @@ class PlanRejected(_message.Message):
     def __init__(self, plan_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class Event(_message.Message):
-    __slots__ = ("seq", "sim_ms", "rack_delivered", "human_task_done", "encounter", "collision", "rack_violation", "safety_stop", "replan", "plan_rejected", "robot_delay")
+    __slots__ = ("seq", "sim_ms", "rack_delivered", "human_task_done", "encounter", "collision", "rack_violation", "safety_stop", "replan", "plan_rejected", "robot_delay", "human_replan")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     SIM_MS_FIELD_NUMBER: _ClassVar[int]
     RACK_DELIVERED_FIELD_NUMBER: _ClassVar[int]
@@ -678,6 +678,7 @@ class Event(_message.Message):
     REPLAN_FIELD_NUMBER: _ClassVar[int]
     PLAN_REJECTED_FIELD_NUMBER: _ClassVar[int]
     ROBOT_DELAY_FIELD_NUMBER: _ClassVar[int]
+    HUMAN_REPLAN_FIELD_NUMBER: _ClassVar[int]
     seq: int
     sim_ms: int
     rack_delivered: RackDelivered
@@ -689,7 +690,24 @@ class Event(_message.Message):
     replan: Replan
     plan_rejected: PlanRejected
     robot_delay: RobotDelay
-    def __init__(self, seq: _Optional[int] = ..., sim_ms: _Optional[int] = ..., rack_delivered: _Optional[_Union[RackDelivered, _Mapping]] = ..., human_task_done: _Optional[_Union[HumanTaskDone, _Mapping]] = ..., encounter: _Optional[_Union[Encounter, _Mapping]] = ..., collision: _Optional[_Union[Collision, _Mapping]] = ..., rack_violation: _Optional[_Union[RackViolation, _Mapping]] = ..., safety_stop: _Optional[_Union[SafetyStop, _Mapping]] = ..., replan: _Optional[_Union[Replan, _Mapping]] = ..., plan_rejected: _Optional[_Union[PlanRejected, _Mapping]] = ..., robot_delay: _Optional[_Union[RobotDelay, _Mapping]] = ...) -> None: ...
+    human_replan: HumanReplan
+    def __init__(self, seq: _Optional[int] = ..., sim_ms: _Optional[int] = ..., rack_delivered: _Optional[_Union[RackDelivered, _Mapping]] = ..., human_task_done: _Optional[_Union[HumanTaskDone, _Mapping]] = ..., encounter: _Optional[_Union[Encounter, _Mapping]] = ..., collision: _Optional[_Union[Collision, _Mapping]] = ..., rack_violation: _Optional[_Union[RackViolation, _Mapping]] = ..., safety_stop: _Optional[_Union[SafetyStop, _Mapping]] = ..., replan: _Optional[_Union[Replan, _Mapping]] = ..., plan_rejected: _Optional[_Union[PlanRejected, _Mapping]] = ..., robot_delay: _Optional[_Union[RobotDelay, _Mapping]] = ..., human_replan: _Optional[_Union[HumanReplan, _Mapping]] = ...) -> None: ...
+
+class HumanReplan(_message.Message):
+    __slots__ = ("human_id", "cause", "instruction", "plan_id", "detail", "mode")
+    HUMAN_ID_FIELD_NUMBER: _ClassVar[int]
+    CAUSE_FIELD_NUMBER: _ClassVar[int]
+    INSTRUCTION_FIELD_NUMBER: _ClassVar[int]
+    PLAN_ID_FIELD_NUMBER: _ClassVar[int]
+    DETAIL_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
+    human_id: str
+    cause: ReplanCause
+    instruction: InstructionKind
+    plan_id: str
+    detail: str
+    mode: str
+    def __init__(self, human_id: _Optional[str] = ..., cause: _Optional[_Union[ReplanCause, str]] = ..., instruction: _Optional[_Union[InstructionKind, str]] = ..., plan_id: _Optional[str] = ..., detail: _Optional[str] = ..., mode: _Optional[str] = ...) -> None: ...
 
 class RobotDelay(_message.Message):
     __slots__ = ("robot_id", "plan_id", "delay_ms", "reason")

@@ -1,0 +1,636 @@
+"""The human-aware planner: plans for workers first, makes robots yield, reacts to HIR (pure).
+
+:class:`HumanAwarePlanner` keeps one :class:`HumanTrack` per worker and is driven once per
+cycle (:meth:`HumanAwarePlanner.step`) with the latest worker and robot states. It talks to
+the fleet manager (the one writer of the reservation table) through a :class:`FleetClient`,
+request/reply; the bus adapter (:mod:`services.hap.service`) or a test supplies it.
+
+Planning for a worker (the paper's procedure, with its open points resolved):
+
+1. A worker with an assignment and no plan (a new task, or a finished one): interrupt the
+   robots (``interrupt="all"`` as in the paper; ``"near"``: only robots within
+   ``near_radius_m`` of the worker or the worker's straight line to the goal), then wait
+   until they have stopped, at most ``stop_timeout_ms``.
+2. Plan the worker's path on the human walkable graph with the stopped robots as obstacles:
+   no node within safety region 2 of a robot. Found: give it to the worker and have the fleet
+   plan every interrupted robot around the worker's velocity windows (hard blocks).
+3. Not found: the **evasive manoeuvre**. Plan the worker ignoring robots and ask the fleet
+   to move every robot in the way to the node nearest its goal off the worker's windows, all
+   or nothing. Done: give the worker the path. Failed: tell the worker to wait, release the
+   robots, retry after ``retry_ms``.
+
+**Velocity windows** (:func:`velocity_windows`): every robot resource within safety region 2
+of a point of the worker's path is blocked from when the worker could first be near it
+(walking at the maximum speed) to when they could last be there (minimum speed), clipped to
+a rolling horizon of ``horizon_ms`` and refreshed every ``refresh_ms`` from where the worker
+is, so blocks stay bounded. A worker standing (dwelling, stopped) blocks region 2 around
+them for the horizon.
+
+**Reacting to HIR** (``shir`` and ``phir`` modes; ``nhir`` ignores HIR, and robots only
+react through their own safety stop and the fleet's replanning of stopped robots): on a
+report that the worker deviates, interrupt the robots, take the longest common segment of
+the predicted paths, and plan the worker from its first to its last node over the segment's
+nodes only (without the stopped robots' region 2). Success: tell the worker they deviated and
+give the segment as the new plan, robots replanned around it. Failure: tell the worker to
+stop at once; after ``retry_ms`` they get a fresh plan to their task. When HIR says the worker
+is probably still heading to their original goal, they get a fresh plan there from where
+they are.
+
+Every instruction to a worker is published as a ``HumanReplan`` event with its cause.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from services.common.layout import Layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.resources import ResourceGraph
+
+log = logging.getLogger("aisle.hap")
+
+Mode = Literal["nhir", "shir", "phir"]
+
+
+class FleetClient(Protocol):
+    """How the planner reaches the fleet manager: one request, one reply (or an exception)."""
+
+    def request(self, request: pb.FleetRequest) -> pb.FleetReply:
+        """Send ``request``; return the fleet's reply. Raises when nobody answers."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class HapConfig:
+    """Knobs of the human-aware planner (ms, m/s, m)."""
+
+    mode: Mode = "phir"
+    interrupt: Literal["all", "near"] = "all"
+    near_radius_m: float = 8.0
+    horizon_ms: int = 15_000
+    refresh_ms: int = 1_000
+    stop_timeout_ms: int = 3_000
+    retry_ms: int = 3_000
+    hir_cooldown_ms: int = 2_000  # ignore further deviation reports this long after a reaction
+
+
+@dataclass
+class HumanTrack:
+    """What the planner knows and does for one worker."""
+
+    id: str
+    x: float = 0.0
+    y: float = 0.0
+    activity: int = pb.HUMAN_ACTIVITY_UNSPECIFIED
+    assignment: pb.HumanAssignment | None = None
+    goal: str = ""  # the human-graph node of the assignment
+    plan_nodes: list[str] = field(default_factory=list)
+    plan_id: str = ""
+    phase: Literal["idle", "stopping", "following", "waiting", "stopped"] = "idle"
+    interrupted: list[str] = field(default_factory=list)
+    stop_deadline_ms: int = 0
+    retry_at_ms: int = 0
+    windows_at_ms: int = -(10**9)
+    last_hir_ms: int = -(10**9)
+    pending_cause: int = pb.REPLAN_CAUSE_HUMAN_PLAN
+    pending_path: list[str] = field(default_factory=list)  # a path to give once robots stopped
+    replans: int = 0
+
+
+@dataclass
+class HapOutput:
+    """What one cycle produced: instructions for workers, events to publish."""
+
+    instructions: list[pb.HumanInstruction] = field(default_factory=list)
+    events: list[pb.Event] = field(default_factory=list)
+
+
+def longest_common_segment(paths: Sequence[Sequence[str]]) -> list[str]:
+    """The longest run of consecutive nodes that every path contains, in path order.
+
+    Ties go to the run that appears first in the first path. Empty if the paths share no node.
+    """
+    if not paths:
+        return []
+    first = list(paths[0])
+    others = [list(p) for p in paths[1:]]
+    best: list[str] = []
+    for i in range(len(first)):
+        for j in range(len(first), i + len(best), -1):
+            candidate = first[i:j]
+            if all(_contains_run(p, candidate) for p in others):
+                best = candidate
+                break
+    return best
+
+
+def _contains_run(path: list[str], run: list[str]) -> bool:
+    n = len(run)
+    return any(path[k : k + n] == run for k in range(len(path) - n + 1))
+
+
+class HumanGeometry:
+    """Distances between human-graph points and robot resources, cached (pure numpy)."""
+
+    def __init__(self, layout: Layout, graph: ResourceGraph) -> None:
+        self.layout = layout
+        self.graph = graph
+        self.radius = layout.safety.region2
+        # Only what robots can use: lanes and nodes with a lane (human-only nodes are not).
+        self.resources = [r for r in graph.lengths if r in graph.ends or graph.lanes_at.get(r)]
+        ends = [graph.shape(r) for r in self.resources]
+        self.p = np.array([e[0] for e in ends])
+        self.q = np.array([e[1] for e in ends])
+        self._near: dict[str, tuple[str, ...]] = {}
+        self.adjacency: dict[str, list[tuple[str, float]]] = {n: [] for n in layout.human_nodes}
+        for a, b in layout.human_edges:
+            na, nb = layout.nodes[a], layout.nodes[b]
+            d = math.hypot(na.x - nb.x, na.y - nb.y)
+            self.adjacency[a].append((b, d))
+            self.adjacency[b].append((a, d))
+        self.human_xy = np.array(
+            [(layout.nodes[n].x, layout.nodes[n].y) for n in layout.human_nodes]
+        )
+
+    def resources_near(self, x: float, y: float, radius: float | None = None) -> list[str]:
+        """Robot resources (nodes and lanes) within ``radius`` (default region 2) of (x, y)."""
+        r = self.radius if radius is None else radius
+        point = np.array([x, y])
+        d = self.q - self.p
+        denom = np.einsum("ij,ij->i", d, d)
+        t = np.where(
+            denom > 0, np.einsum("ij,ij->i", point - self.p, d) / np.maximum(denom, 1e-12), 0
+        )
+        closest = self.p + np.clip(t, 0.0, 1.0)[:, None] * d
+        dist = np.hypot(*(closest - point).T)
+        return [self.resources[i] for i in np.flatnonzero(dist < r)]
+
+    def near_node(self, node: str) -> tuple[str, ...]:
+        """Robot resources within region 2 of a human-graph node (cached)."""
+        found = self._near.get(node)
+        if found is None:
+            n = self.layout.nodes[node]
+            found = self._near[node] = tuple(self.resources_near(n.x, n.y))
+        return found
+
+    def human_nodes_near(self, points: Iterable[tuple[float, float]], radius: float) -> set[str]:
+        """Human-graph nodes within ``radius`` of any of ``points``."""
+        nodes = self.layout.human_nodes
+        found: set[str] = set()
+        for x, y in points:
+            dist = np.hypot(self.human_xy[:, 0] - x, self.human_xy[:, 1] - y)
+            found.update(nodes[i] for i in np.flatnonzero(dist < radius))
+        return found
+
+    def nearest_human_node(self, x: float, y: float) -> str:
+        """The human-graph node nearest to (x, y)."""
+        dist = np.hypot(self.human_xy[:, 0] - x, self.human_xy[:, 1] - y)
+        return self.layout.human_nodes[int(np.argmin(dist))]
+
+    def path(
+        self,
+        start: str,
+        goal: str,
+        forbidden: set[str] = frozenset(),
+        allowed: set[str] | None = None,
+    ) -> list[str] | None:
+        """Shortest walking path avoiding ``forbidden`` (and staying in ``allowed`` if given);
+        the start is always allowed (the worker stands there)."""
+        dist = {start: 0.0}
+        previous: dict[str, str] = {}
+        heap = [(0.0, start)]
+        while heap:
+            d, node = heapq.heappop(heap)
+            if node == goal:
+                path = [goal]
+                while path[-1] != start:
+                    path.append(previous[path[-1]])
+                return path[::-1]
+            if d > dist[node]:
+                continue
+            for other, length in self.adjacency[node]:
+                if other in forbidden or (allowed is not None and other not in allowed):
+                    continue
+                nd = d + length
+                if nd < dist.get(other, math.inf):
+                    dist[other] = nd
+                    previous[other] = node
+                    heapq.heappush(heap, (nd, other))
+        return None
+
+
+def velocity_windows(
+    geometry: HumanGeometry,
+    path: Sequence[str],
+    x: float,
+    y: float,
+    now_ms: int,
+    v_min: float,
+    v_max: float,
+    horizon_ms: int,
+) -> list[pb.PlanStep]:
+    """The human's hard blocks: each robot resource within region 2 of the path (walked from
+    (x, y)) from the earliest time the worker could be near it (at ``v_max``) to the latest
+    (at ``v_min``), clipped to ``[now, now + horizon]``; plus region 2 around the worker now.
+    One merged window per resource."""
+    radius = geometry.radius
+    end_of_horizon = now_ms + horizon_ms
+    spans: dict[str, list[int]] = {}
+
+    def add(resources: Iterable[str], start: float, end: float) -> None:
+        start_ms, end_ms = max(now_ms, int(start)), min(end_of_horizon, math.ceil(end))
+        if end_ms <= start_ms:
+            return
+        for resource in resources:
+            span = spans.get(resource)
+            if span is None:
+                spans[resource] = [start_ms, end_ms]
+            else:
+                span[0], span[1] = min(span[0], start_ms), max(span[1], end_ms)
+
+    # Where the worker is: held until they could have walked out of region 2 at v_min.
+    add(geometry.resources_near(x, y), now_ms, now_ms + 1000 * (radius / v_min))
+    nodes = geometry.layout.nodes
+    arc, px, py = 0.0, x, y
+    for node_id in path:
+        node = nodes[node_id]
+        arc += math.hypot(node.x - px, node.y - py)
+        px, py = node.x, node.y
+        earliest = now_ms + 1000 * max(0.0, arc - radius) / v_max
+        if earliest >= end_of_horizon:
+            break
+        latest = now_ms + 1000 * (arc + radius) / v_min
+        add(geometry.near_node(node_id), earliest, latest)
+    if not path:  # standing: the whole horizon
+        add(geometry.resources_near(x, y), now_ms, end_of_horizon)
+    return [pb.PlanStep(resource=r, enter_ms=s, exit_ms=e) for r, (s, e) in sorted(spans.items())]
+
+
+class HumanAwarePlanner:
+    """Plans for every worker and makes the robots yield (see the module docstring)."""
+
+    def __init__(
+        self,
+        layout: Layout,
+        fleet: FleetClient,
+        config: HapConfig | None = None,
+        graph: ResourceGraph | None = None,
+    ) -> None:
+        self.layout = layout
+        self.fleet = fleet
+        self.config = config or HapConfig()
+        self.graph = graph or ResourceGraph.from_layout(layout)
+        self.geometry = HumanGeometry(layout, self.graph)
+        self.humans: dict[str, HumanTrack] = {}
+        self.robots: dict[str, pb.RobotState] = {}
+        self.now_ms = 0
+        self.fleet_failures = 0
+        self._plans = 0
+        self._requests = 0
+        self._events = 0
+        self._out = HapOutput()
+
+    # inputs -----------------------------------------------------------------------------
+    def observe(self, humans: pb.HumanStates | None, robots: pb.RobotStates | None) -> None:
+        """Take in the latest worker and robot states."""
+        if robots is not None:
+            self.robots = {r.id: r for r in robots.robots}
+            self.now_ms = max(self.now_ms, int(robots.sim_ms))
+        if humans is None:
+            return
+        self.now_ms = max(self.now_ms, int(humans.sim_ms))
+        for state in humans.humans:
+            track = self.humans.get(state.id)
+            if track is None:
+                track = self.humans[state.id] = HumanTrack(state.id)
+            track.x, track.y, track.activity = state.pose.x, state.pose.y, int(state.activity)
+
+    def assign(self, assignment: pb.HumanAssignment) -> None:
+        """A new task for a worker: it will be planned on the next cycle."""
+        track = self.humans.setdefault(assignment.human_id, HumanTrack(assignment.human_id))
+        track.assignment = assignment
+        target = assignment.target
+        if target in self.layout.racks:
+            rack = self.layout.nodes[self.layout.racks[target].node]
+            target = self.geometry.nearest_human_node(rack.x, rack.y)
+        track.goal = target
+        track.plan_nodes, track.plan_id = [], ""
+        if track.phase in ("idle", "following"):
+            track.phase = "idle"
+        track.pending_cause = pb.REPLAN_CAUSE_HUMAN_PLAN
+
+    def on_hir(self, report: pb.HirReport) -> None:
+        """React to an intention-recognition report (ignored in ``nhir`` mode)."""
+        if self.config.mode == "nhir" or not report.deviating:
+            return
+        track = self.humans.get(report.human_id)
+        if track is None or track.phase != "following":
+            return
+        if self.now_ms - track.last_hir_ms < self.config.hir_cooldown_ms:
+            return
+        track.last_hir_ms = self.now_ms
+        here = self.geometry.nearest_human_node(track.x, track.y)
+        if report.original_goal_likely or not report.paths:
+            path = self.geometry.path(here, track.goal) if track.goal else None
+        else:
+            segment = longest_common_segment([list(p.nodes) for p in report.paths])
+            path = segment if len(segment) >= 2 else None
+        if path is None:
+            self._instruct(
+                track,
+                pb.INSTRUCTION_KIND_STOP,
+                pb.REPLAN_CAUSE_HIR,
+                "no common segment of the predicted paths",
+                deviated=True,
+            )
+            track.phase, track.retry_at_ms = "stopped", self.now_ms + self.config.retry_ms
+            return
+        self._begin(track, pb.REPLAN_CAUSE_HIR, path)
+
+    # the cycle ----------------------------------------------------------------------------
+    def step(self, now_ms: int) -> HapOutput:
+        """One cycle at sim time ``now_ms``: plan, refresh windows, retry; returns the output."""
+        self.now_ms = now_ms
+        for track in [self.humans[h] for h in sorted(self.humans)]:
+            self._progress(track)
+        out, self._out = self._out, HapOutput()
+        return out
+
+    def _progress(self, track: HumanTrack) -> None:
+        config = self.config
+        if track.phase == "stopping":
+            stopped = all(
+                self.robots.get(r) is None or self.robots[r].speed == 0.0 for r in track.interrupted
+            )
+            if stopped or self.now_ms >= track.stop_deadline_ms:
+                self._plan(track)
+            return
+        if track.phase in ("waiting", "stopped") and self.now_ms >= track.retry_at_ms:
+            if track.phase == "stopped":
+                self._instruct(
+                    track, pb.INSTRUCTION_KIND_RESUME, pb.REPLAN_CAUSE_FAILED_RETRY, "resume"
+                )
+            track.phase = "idle"
+            track.plan_nodes = []
+            track.pending_cause = pb.REPLAN_CAUSE_FAILED_RETRY
+        if track.phase == "idle" and track.assignment is not None and not track.plan_nodes:
+            if track.activity in (pb.HUMAN_ACTIVITY_DWELLING, pb.HUMAN_ACTIVITY_STOPPED):
+                return
+            self._begin(track, track.pending_cause, None)
+            return
+        if track.phase == "following":
+            if (
+                track.activity == pb.HUMAN_ACTIVITY_IDLE
+                and track.assignment is not None
+                and (self._here(track) == track.goal)
+            ):
+                track.assignment = None  # done: the next assignment comes from the simulator
+            if self.now_ms - track.windows_at_ms >= config.refresh_ms:
+                self._send_windows(track)
+
+    def _begin(self, track: HumanTrack, cause: int, path: list[str] | None) -> None:
+        """Interrupt the robots, then (once they stopped) plan ``path`` or a new one."""
+        config = self.config
+        if config.interrupt == "all":
+            request = pb.InterruptRobots(all=True, reason=f"plan for {track.id}")
+        else:
+            request = pb.InterruptRobots(
+                robot_ids=self._robots_near(track, path), reason=f"plan for {track.id}"
+            )
+        reply = self._call(pb.FleetRequest(interrupt=request))
+        if reply is None:
+            self._cannot_plan(track, cause)
+            return
+        track.interrupted = list(reply.robot_ids)
+        track.pending_cause = cause
+        track.pending_path = list(path) if path else []
+        track.phase = "stopping"
+        track.stop_deadline_ms = self.now_ms + config.stop_timeout_ms
+
+    def _plan(self, track: HumanTrack) -> None:
+        cause, fixed = track.pending_cause, track.pending_path
+        here = self._here(track)
+        robot_points = [(r.pose.x, r.pose.y) for r in self.robots.values()]
+        blocked = self.geometry.human_nodes_near(robot_points, self.layout.safety.region2) - {here}
+        if fixed:
+            start, goal = fixed[0], fixed[-1]
+            path = self.geometry.path(start, goal, blocked, allowed=set(fixed))
+            if path is None:
+                self._release_robots(track)
+                self._instruct(
+                    track,
+                    pb.INSTRUCTION_KIND_STOP,
+                    cause,
+                    "the predicted segment is blocked",
+                    deviated=True,
+                )
+                track.phase, track.retry_at_ms = "stopped", self.now_ms + self.config.retry_ms
+                return
+        else:
+            path = self.geometry.path(here, track.goal, blocked) if track.goal else None
+        if path is not None:
+            windows = self._windows(track, path)
+            if (
+                self._call(
+                    pb.FleetRequest(
+                        human_windows=pb.HumanWindows(human_id=track.id, windows=windows)
+                    )
+                )
+                is None
+            ):
+                return self._cannot_plan(track, cause)
+            self._release_robots(track)
+            self._follow(track, path, cause, "planned around the stopped robots")
+            return
+        # The evasive manoeuvre: the worker's path ignoring robots, robots out of its way.
+        path = self.geometry.path(here, track.goal) if track.goal else None
+        if path is None:
+            self._release_robots(track)
+            self._instruct(
+                track,
+                pb.INSTRUCTION_KIND_WAIT,
+                pb.REPLAN_CAUSE_FAILED_RETRY,
+                "no walking path to the task",
+            )
+            track.phase, track.retry_at_ms = "waiting", self.now_ms + self.config.retry_ms
+            return
+        reply = self._call(
+            pb.FleetRequest(
+                evade=pb.EvadeHuman(human_id=track.id, windows=self._windows(track, path))
+            )
+        )
+        if reply is None:
+            return self._cannot_plan(track, cause)
+        if reply.ok:
+            self._release_robots(track)
+            self._follow(
+                track,
+                path,
+                pb.REPLAN_CAUSE_EVASION,
+                f"robots moved aside: {', '.join(reply.robot_ids) or 'none'}",
+            )
+            return
+        self._release_robots(track)
+        self._instruct(
+            track,
+            pb.INSTRUCTION_KIND_WAIT,
+            pb.REPLAN_CAUSE_FAILED_RETRY,
+            f"evasion failed for {', '.join(reply.failed)}",
+        )
+        track.phase, track.retry_at_ms = "waiting", self.now_ms + self.config.retry_ms
+
+    def _follow(self, track: HumanTrack, path: list[str], cause: int, detail: str) -> None:
+        self._plans += 1
+        track.plan_id = f"{track.id}-hap-{self._plans}"
+        track.plan_nodes = list(path)
+        track.phase = "following"
+        track.replans += 1
+        assignment = track.assignment
+        plan = pb.HumanPlan(
+            plan_id=track.plan_id,
+            human_id=track.id,
+            nodes=path,
+            assignment_id=assignment.id if assignment else "",
+            dwell_s=assignment.dwell_s if assignment else 0.0,
+            created_ms=self.now_ms,
+        )
+        plan.windows.extend(self._windows(track, path))
+        self._instruct(
+            track,
+            pb.INSTRUCTION_KIND_FOLLOW,
+            cause,
+            detail,
+            plan=plan,
+            deviated=cause == pb.REPLAN_CAUSE_HIR,
+        )
+        track.windows_at_ms = self.now_ms
+
+    def _send_windows(self, track: HumanTrack) -> None:
+        remaining = self._remaining(track)
+        windows = self._windows(track, remaining)
+        if (
+            self._call(
+                pb.FleetRequest(human_windows=pb.HumanWindows(human_id=track.id, windows=windows))
+            )
+            is not None
+        ):
+            track.windows_at_ms = self.now_ms
+
+    def _remaining(self, track: HumanTrack) -> list[str]:
+        """The part of the worker's plan still ahead (from the plan node nearest to them)."""
+        nodes = track.plan_nodes
+        if not nodes or track.activity != pb.HUMAN_ACTIVITY_WALKING:
+            return []
+        xy = np.array([(self.layout.nodes[n].x, self.layout.nodes[n].y) for n in nodes])
+        nearest = int(np.argmin(np.hypot(xy[:, 0] - track.x, xy[:, 1] - track.y)))
+        return nodes[nearest:]
+
+    def _windows(self, track: HumanTrack, path: Sequence[str]) -> list[pb.PlanStep]:
+        human = self.layout.human
+        return velocity_windows(
+            self.geometry,
+            path,
+            track.x,
+            track.y,
+            self.now_ms,
+            human.min_speed,
+            human.max_speed,
+            self.config.horizon_ms,
+        )
+
+    def _release_robots(self, track: HumanTrack) -> None:
+        if track.interrupted:
+            self._call(
+                pb.FleetRequest(
+                    replan=pb.ReplanRobots(
+                        robot_ids=track.interrupted, cause=pb.REPLAN_CAUSE_HUMAN_PLAN
+                    )
+                )
+            )
+        track.interrupted = []
+
+    def _robots_near(self, track: HumanTrack, path: Sequence[str] | None) -> list[str]:
+        points = [(track.x, track.y)]
+        if path:
+            points += [(self.layout.nodes[n].x, self.layout.nodes[n].y) for n in path]
+        elif track.goal:
+            goal = self.layout.nodes[track.goal]
+            points += [
+                (track.x + (goal.x - track.x) * f, track.y + (goal.y - track.y) * f)
+                for f in (0.25, 0.5, 0.75, 1.0)
+            ]
+        radius = self.config.near_radius_m
+        return sorted(
+            r.id
+            for r in self.robots.values()
+            if min(math.hypot(r.pose.x - x, r.pose.y - y) for x, y in points) < radius
+        )
+
+    def _here(self, track: HumanTrack) -> str:
+        return self.geometry.nearest_human_node(track.x, track.y)
+
+    def _cannot_plan(self, track: HumanTrack, cause: int) -> None:
+        """The fleet does not answer: say so and keep the worker safe (stop, retry later)."""
+        self._instruct(
+            track, pb.INSTRUCTION_KIND_STOP, cause, "the fleet manager does not answer: cannot plan"
+        )
+        track.phase, track.retry_at_ms = "stopped", self.now_ms + self.config.retry_ms
+
+    def _call(self, request: pb.FleetRequest) -> pb.FleetReply | None:
+        self._requests += 1
+        request.request_id = f"hap-{self._requests}"
+        try:
+            return self.fleet.request(request)
+        except Exception as exc:  # the fleet is gone or slow: reported, never guessed
+            self.fleet_failures += 1
+            log.warning(
+                "fleet request failed",
+                extra={"kind": request.WhichOneof("kind"), "detail": str(exc)[:200]},
+            )
+            return None
+
+    def _instruct(
+        self,
+        track: HumanTrack,
+        kind: int,
+        cause: int,
+        detail: str,
+        *,
+        plan: pb.HumanPlan | None = None,
+        deviated: bool = False,
+    ) -> None:
+        instruction = pb.HumanInstruction(
+            human_id=track.id,
+            kind=kind,
+            reason=detail,
+            deviated=deviated,  # type: ignore[arg-type]
+            seq=len(self._out.instructions) + 1,
+            sim_ms=self.now_ms,
+        )
+        if plan is not None:
+            instruction.plan.CopyFrom(plan)
+        self._out.instructions.append(instruction)
+        self._events += 1
+        self._out.events.append(
+            pb.Event(
+                seq=self._events,
+                sim_ms=self.now_ms,
+                human_replan=(
+                    pb.HumanReplan(
+                        human_id=track.id,
+                        cause=cause,
+                        instruction=kind,  # type: ignore[arg-type]
+                        plan_id=plan.plan_id if plan else "",
+                        detail=detail,
+                        mode=self.config.mode,
+                    )
+                ),
+            )
+        )

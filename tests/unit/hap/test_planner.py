@@ -1,0 +1,190 @@
+"""The human-aware planner with a real fleet manager and the simulated world (no bus)."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.common.layout import Lane, Layout, Node, NodeKind, Rack, Station, load_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.fleet.manager import FleetManager
+from services.hap.planner import (
+    HapConfig,
+    HumanAwarePlanner,
+    HumanGeometry,
+    longest_common_segment,
+    velocity_windows,
+)
+from services.sim.scenario import AssignmentSpec, HumanSpec, generate_scenario
+from services.sim.world import SimConfig, World
+from tests.unit.sim.corridor import corridor, scenario
+
+
+class DirectFleet:
+    """The fleet manager answering requests in-process, as its service does between ticks."""
+
+    def __init__(self, manager: FleetManager, world: World) -> None:
+        self.manager, self.world, self.down = manager, world, False
+
+    def request(self, request: pb.FleetRequest) -> pb.FleetReply:
+        if self.down:
+            raise TimeoutError("no reply")
+        self.manager.observe(self.world.robot_states(), [])
+        reply = self.manager.handle(request)
+        out = self.manager.flush()  # published before the reply, applied before the next step
+        for command in out.commands:
+            self.world.apply_command(command)
+        for plan in out.plans:
+            assert self.world.apply_plan(plan), plan
+        return reply
+
+
+class Stack:
+    """World + fleet + hap stepped in the services' lockstep order."""
+
+    def __init__(self, layout, sc, mode="phir", interrupt="all"):
+        self.world = World(layout, sc, SimConfig(human_plans="hap"))
+        self.fleet = FleetManager(layout, graph=self.world.graph)
+        self.fleet.sync_world(self.world.snapshot())
+        self.client = DirectFleet(self.fleet, self.world)
+        self.hap = HumanAwarePlanner(
+            layout, self.client, HapConfig(mode=mode, interrupt=interrupt), graph=self.world.graph
+        )
+        self.events: list[pb.Event] = []
+        self.instructions: list[pb.HumanInstruction] = []
+        self.hap_events: list[pb.Event] = []
+
+    def until(self, t_ms: int) -> None:
+        world = self.world
+        while world.t_ms < t_ms:
+            self.fleet.observe(world.robot_states(), self.events)
+            out = self.fleet.step(world.t_ms)
+            for command in out.commands:
+                world.apply_command(command)
+            for plan in out.plans:
+                assert world.apply_plan(plan)
+            self.hap.observe(world.human_states(), world.robot_states())
+            hap_out = self.hap.step(world.t_ms)
+            self.instructions += hap_out.instructions
+            self.hap_events += hap_out.events
+            for instruction in hap_out.instructions:
+                world.apply_instruction(instruction)
+            step = world.step()
+            self.events = step.events
+            for order in step.orders:
+                self.fleet.add_order(order)
+            for assignment in step.assignments:
+                self.hap.assign(assignment)
+
+
+def test_longest_common_segment():
+    assert longest_common_segment([list("abcdef"), list("xbcdy"), list("bcdz")]) == list("bcd")
+    assert longest_common_segment([list("abc"), list("xyz")]) == []
+    assert longest_common_segment([list("abcd")]) == list("abcd")
+    assert longest_common_segment([list("abxcd"), list("cdab")]) == list("ab")
+
+
+def test_velocity_windows_follow_fast_entry_and_slow_exit():
+    layout = corridor(human_y=4.0)
+    geometry = HumanGeometry(layout, World(layout, scenario({})).graph)
+    # The walkway h0..h9 lies 4 m from the robot corridor: region 2 (2 m) touches nothing.
+    assert (
+        velocity_windows(geometry, [f"h{i}" for i in range(10)], 0.0, 4.0, 0, 0.8, 1.4, 60_000)
+        == []
+    )
+    near = corridor(human_y=1.5)
+    geometry = HumanGeometry(near, World(near, scenario({})).graph)
+    windows = {
+        w.resource: (w.enter_ms, w.exit_ms)
+        for w in velocity_windows(
+            geometry, [f"h{i}" for i in range(10)], 0.0, 1.5, 1000, 0.8, 1.4, 60_000
+        )
+    }
+    # a8 lies within region 2 (2 m) of h7, h8 and h9 (1.5 m below h8), 7 to 9 m along the
+    # walk: blocked from (7 - 2) / 1.4 s at the fastest to (9 + 2) / 0.8 s at the slowest.
+    start, end = windows["a8"]
+    assert start == pytest.approx(1000 + 5 / 1.4 * 1000, abs=2)
+    assert end == pytest.approx(1000 + 11 / 0.8 * 1000, abs=2)
+    # The horizon bounds the windows.
+    short = velocity_windows(geometry, [f"h{i}" for i in range(10)], 0.0, 1.5, 1000, 0.8, 1.4, 3000)
+    assert max(w.exit_ms for w in short) <= 4000
+    assert "a8" not in {w.resource for w in short}
+
+
+def test_a_human_plan_makes_the_robots_yield_and_no_encounter_happens():
+    layout = load_layout("default")
+    base = generate_scenario(layout, 21, robots=12, humans=1, duration_s=300)
+    sc = type(base)(
+        name="t",
+        seed=21,
+        layout="default",
+        duration_s=300,
+        robots=base.robots,
+        orders=base.orders,
+        humans=base.humans,
+        deviations=(),
+    )
+    stack = Stack(layout, sc)
+    stack.until(200_000)
+    counters = stack.world.counters
+    follows = [i for i in stack.instructions if i.kind == pb.INSTRUCTION_KIND_FOLLOW]
+    assert follows, "the worker got plans"
+    assert counters.human_deliveries >= 2
+    assert counters.robot_deliveries >= 5
+    assert counters.collisions == 0
+    assert counters.encounters <= 1, "robots keep out of the planned worker's way"
+    replans = [e.human_replan for e in stack.hap_events]
+    assert {r.cause for r in replans} >= {pb.REPLAN_CAUSE_HUMAN_PLAN}
+    assert all(r.mode == "phir" for r in replans)
+
+
+def shared_aisle() -> Layout:
+    """A 20 m aisle e0..e19 that robots and the worker share, a side branch f1..f4 going
+    south from e14, chargers at e0/e1 (robots) and the worker's task at e19."""
+    nodes = {f"e{i}": Node(f"e{i}", float(i), 0.0, NodeKind.ROAD) for i in range(20)}
+    nodes["e0"] = Node("e0", 0.0, 0.0, NodeKind.CHARGER)
+    nodes["e1"] = Node("e1", 1.0, 0.0, NodeKind.CHARGER)
+    nodes["e5"] = Node("e5", 5.0, 0.0, NodeKind.STORAGE)
+    nodes["e8"] = Node("e8", 8.0, 0.0, NodeKind.STATION)
+    nodes.update({f"f{i}": Node(f"f{i}", 14.0, -float(i), NodeKind.ROAD) for i in range(1, 5)})
+    lanes = [Lane(f"e{i}", f"e{i + 1}") for i in range(19)]
+    lanes += [Lane("e14", "f1"), *(Lane(f"f{i}", f"f{i + 1}") for i in range(1, 4))]
+    return Layout(
+        name="aisle",
+        nodes=nodes,
+        lanes=tuple(lanes),
+        racks={"R1": Rack("R1", "e5", ("S",))},
+        stations={"S1": Station("S1", "e8", (), 2.0)},
+        chargers=("e0", "e1"),
+        entries=(),
+        human_nodes=tuple(f"e{i}" for i in range(2, 20)),
+        human_edges=tuple((f"e{i}", f"e{i + 1}") for i in range(2, 19)),
+        human_goals=("e2", "e19"),
+    )
+
+
+def test_the_evasive_manoeuvre_moves_a_robot_off_the_aisle_the_human_needs():
+    layout = shared_aisle()
+    sc = scenario(
+        {"r1": "e14"},
+        humans=(HumanSpec("w1", "e2", (AssignmentSpec("go", "maintenance", "e19", 5.0),)),),
+    )
+    stack = Stack(layout, sc)
+    stack.fleet.decommission("r1")  # it stays parked on e14 until the worker needs the aisle
+    stack.fleet.recommission("r1")
+    stack.until(60_000)
+    kinds = [(e.human_replan.cause, e.human_replan.instruction) for e in stack.hap_events]
+    assert (pb.REPLAN_CAUSE_EVASION, pb.INSTRUCTION_KIND_FOLLOW) in kinds
+    assert stack.world.counters.human_deliveries == 1
+    assert stack.world.counters.collisions == 0
+    assert stack.world.counters.encounters == 0
+
+
+def test_when_the_fleet_does_not_answer_the_worker_is_told_to_stop():
+    layout = load_layout("default")
+    base = generate_scenario(layout, 4, robots=4, humans=1, duration_s=60)
+    stack = Stack(layout, base)
+    stack.client.down = True
+    stack.until(3_000)
+    stops = [i for i in stack.instructions if i.kind == pb.INSTRUCTION_KIND_STOP]
+    assert stops and "does not answer" in stops[0].reason
+    assert stack.hap.fleet_failures >= 1
