@@ -20,7 +20,11 @@ from services.common.settings import DEFAULT_ROUTER, RouterSettings, ServiceSett
 
 # Services aisle can run: name -> module with add_arguments(parser) and run(args) -> int.
 # `aisle up` starts every one of them, in this order, after the router.
-SERVICES: dict[str, str] = {"sim": "services.sim.cli", "fleet": "services.fleet.cli"}
+SERVICES: dict[str, str] = {
+    "sim": "services.sim.cli",
+    "fleet": "services.fleet.cli",
+    "hap": "services.hap.cli",
+}
 
 
 def add_bus_options(parser: argparse.ArgumentParser) -> None:
@@ -82,6 +86,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
     for name in wanted:
         module = importlib.import_module(SERVICES[name])
         live_args: list[str] = list(getattr(module, "LIVE_ARGS", []))
+        if name == "sim" and "hap" in wanted:
+            live_args += ["--human-plans", "hap"]  # workers follow the human-aware planner
         services.append(python_child(name, name, *common, *live_args))
     lines = [
         f"aisle up: router on {args.listen}, site '{args.site}'; every key is under "
@@ -184,6 +190,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_replay_parser(commands)
     add_scenario_parser(commands)
+    from services.fleet.mapf_cli import add_plan_parser
+
+    add_plan_parser(commands)
+    from services.hir.eval_cli import add_hir_convert_parser, add_hir_eval_parser
+
+    add_hir_eval_parser(commands)
+    add_hir_convert_parser(commands)
     return parser
 
 

@@ -831,7 +831,7 @@ def random_skus(n_racks: int, *, n_skus: int | None = None, seed: int = 7) -> li
 _STATIONS = 5  # picking stations on the west side
 _QUEUE = 4  # queue nodes per station
 _STATION_ROW0 = 5  # y of the first station row; stations every 2 rows
-_AREA_X0, _AREA_Y0 = 6, 1  # south-west corner of the storage area
+_AREA_X0, _AREA_Y0 = 6, 2  # south-west corner of the storage area
 _BLOCK_W, _BLOCK_H = 9, 2  # storage block size (racks along x, 2 deep)
 _BLOCK_COLS, _BLOCK_ROWS = 2, 4
 _CROSS_AISLE, _MAIN_AISLE = 1, 2  # widths of the north-south and east-west aisles
@@ -852,7 +852,8 @@ def default_layout() -> Layout:
     * West: 5 picking stations. Station ``Pk`` sits at x = 0 with 4 queue nodes east of it;
       robots enter the queue from a robot-only road column at x = 5 and leave the station north
       into a return row back to that column. Queue nodes only have lanes along their chain.
-    * 59 chargers along the south, north and east walls, each with one lane into the aisle.
+    * 59 chargers along the south, north and east walls, each at the end of a 1 m bay off the
+      aisle, so parked robots stay 2 m from the walkways.
     * One human entry in the middle of the south wall.
     * Human graph: every aisle node of the storage area plus the entry (235 nodes, 342 edges,
       4-connected); human goals are the four corner aisle nodes (SW, SE, NW, NE).
@@ -885,18 +886,27 @@ def default_layout() -> Layout:
     entry = (_AREA_X0 + _AREA_W // 2, _AREA_Y0 - 1)
     kinds[entry] = NodeKind.ENTRY
     lanes.append((entry, (entry[0], _AREA_Y0)))
-    chargers = [(x, _AREA_Y0 - 1) for x in range(_AREA_X0, x_east) if (x, _AREA_Y0 - 1) != entry]
-    chargers += [(x, y_north) for x in range(_AREA_X0, x_east)]
-    chargers += [(x_east, y) for y in range(_AREA_Y0, y_north)]
-    for cx, cy in chargers:
-        kinds[cx, cy] = NodeKind.CHARGER
-        inward = (cx - 1, cy) if cx == x_east else (cx, cy + 1 if cy < _AREA_Y0 else cy - 1)
-        lanes.append(((cx, cy), inward))
+    # Chargers sit 2 m from the walkways, at the end of a 1 m bay: a parked robot is never
+    # within safety region 1 (1 m) of a worker walking, even with sway.
+    chargers = []
+    for x in range(_AREA_X0, x_east):
+        if (x, _AREA_Y0 - 1) != entry:
+            chargers.append(((x, _AREA_Y0 - 2), (x, _AREA_Y0 - 1), (x, _AREA_Y0)))
+        chargers.append(((x, y_north + 1), (x, y_north), (x, y_north - 1)))
+    for y in range(_AREA_Y0, y_north):
+        chargers.append(((x_east + 1, y), (x_east, y), (x_east - 1, y)))
+    for charger, bay, inward in chargers:
+        kinds[charger] = NodeKind.CHARGER
+        kinds[bay] = NodeKind.ROAD
+        lanes += [(charger, bay), (bay, inward)]
     grid_kinds = (NodeKind.ROAD, NodeKind.STORAGE)
+    bays = {bay for _, bay, _ in chargers}  # spurs: only their own two lanes
     for (x, y), kind in kinds.items():
-        if kind in grid_kinds:
+        if kind in grid_kinds and (x, y) not in bays:
             lanes += [
-                ((x, y), nb) for nb in ((x + 1, y), (x, y + 1)) if kinds.get(nb) in grid_kinds
+                ((x, y), nb)
+                for nb in ((x + 1, y), (x, y + 1))
+                if kinds.get(nb) in grid_kinds and nb not in bays
             ]
 
     def in_area(c: tuple[int, int]) -> bool:
@@ -936,7 +946,8 @@ def default_layout() -> Layout:
         lanes=tuple(Lane(_nid(*a), _nid(*b)) for a, b in lane_order),
         racks=racks,
         stations=stations,
-        chargers=tuple(_nid(*c) for c in sorted(chargers, key=lambda c: (c[1], c[0]))),
+        chargers=tuple(_nid(*c) for c in sorted((c for c, _, _ in chargers),
+                                                 key=lambda c: (c[1], c[0]))),
         entries=(_nid(*entry),),
         human_nodes=tuple(_nid(*c) for c in human),
         human_edges=tuple((_nid(*a), _nid(*b)) for a, b in human_edges),

@@ -381,7 +381,7 @@ class HumanAwarePlanner:
             track.plan_nodes = []
             track.pending_cause = pb.REPLAN_CAUSE_FAILED_RETRY
         if track.phase == "idle" and track.assignment is not None and not track.plan_nodes:
-            if track.activity in (pb.HUMAN_ACTIVITY_DWELLING, pb.HUMAN_ACTIVITY_STOPPED):
+            if track.activity == pb.HUMAN_ACTIVITY_DWELLING:
                 return
             self._begin(track, track.pending_cause, None)
             return

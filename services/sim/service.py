@@ -202,10 +202,13 @@ class SimLoop:
         self.lockstep = settings.clock == "lockstep"
         self.inbox: Inbox[Received] = Inbox(maxlen=100_000)
         self.participants = _Participants(self.inbox)
+        self.foreign_events: list[pb.Event] = []  # other services' events, for the record
         self.pending: list[Received] = []  # inputs received while waiting for acknowledgements
         self.acks: dict[int, set[str]] = {}
         self.fleets: set[str] = set()
         self.fleet_lost = False
+        self.haps: set[str] = set()
+        self.hap_lost = False
         self._fleet_lock = threading.Lock()
         self._snapshot = world.snapshot()
         self.state_qos = QoS.COMMAND if self.lockstep else QoS.STREAM
@@ -222,11 +225,13 @@ class SimLoop:
                 (keys.robot_command(), pb.RobotCommand),
                 (keys.human_instruction(), pb.HumanInstruction),
                 (keys.clock_ack(), pb.TickAck),
+                (keys.events("human_replan"), pb.Event),
             ],
             self.inbox.put,
         )
         bus.watch_alive(keys.clock_participant(), self.participants.on_token)
         bus.watch_alive(keys.alive("fleet"), self._on_fleet)
+        bus.watch_alive(keys.alive("hap"), self._on_hap)
         bus.serve(keys.rpc("world_state"), lambda _params: self._snapshot)
         ctx.health_counters = self._health
 
@@ -243,6 +248,16 @@ class SimLoop:
                 self.fleets.discard(key)
                 if not self.fleets:
                     self.fleet_lost = True
+
+    def _on_hap(self, key: str, alive: bool) -> None:
+        self.ctx.log.info("human-aware planner " + ("up" if alive else "gone"), extra={"key": key})
+        with self._fleet_lock:
+            if alive:
+                self.haps.add(key)
+                self.hap_lost = False
+            else:
+                self.haps.discard(key)
+                self.hap_lost = not self.haps
 
     def run(self) -> int:
         """Cycle until the scenario's (or the configured) duration; returns an exit code."""
@@ -283,7 +298,8 @@ class SimLoop:
                         self.keys.human_assignment(assignment.human_id), assignment, QoS.COMMAND
                     )
                 if self.recorder:
-                    self.recorder.cycle(events)
+                    self.recorder.cycle([*events, *self.foreign_events])
+                self.foreign_events = []
                 if time.monotonic() - last_progress > 10.0:
                     last_progress = time.monotonic()
                     self.ctx.log.info(
@@ -323,9 +339,14 @@ class SimLoop:
         world = self.world
         with self._fleet_lock:
             lost, self.fleet_lost = self.fleet_lost, False
+            hap_lost, self.hap_lost = self.hap_lost, False
         if lost:
             self.ctx.log.warning("fleet manager gone: every robot stops where it is")
             world.stop_all_robots()
+        if hap_lost and self.settings.human_plans == "hap":
+            # The workers' screens say so: with nobody planning around them, they stop.
+            self.ctx.log.warning("human-aware planner gone: every worker stops")
+            world.stop_all_humans("the human-aware planner is gone")
         self._sort_in(self.inbox.drain())
         items, self.pending = self.pending, []
         for item in sorted(items, key=lambda item: item.key):  # stable: per-key order kept
@@ -336,6 +357,8 @@ class SimLoop:
                 world.apply_command(message)
             elif isinstance(message, pb.HumanInstruction):
                 world.apply_instruction(message)
+            elif isinstance(message, pb.Event):
+                self.foreign_events.append(message)
 
     def _sort_in(self, items: list[Received]) -> None:
         """Acknowledgements to the ack book, everything else to the pending inputs."""

@@ -35,9 +35,9 @@ import numpy as np
 from services.common.layout import Layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import ResourceGraph, is_lane
+from services.common.routes import HumanRoutes
 from services.sim.humans import Assignment, Deviation, Human
 from services.sim.robots import PlanError, Robot, validate_plan
-from services.sim.routes import HumanRoutes
 from services.sim.scenario import Scenario, rack_front
 
 ENCOUNTER_HYSTERESIS_M = 0.25
@@ -166,6 +166,13 @@ class World:
             robot.mode = pb.ROBOT_MODE_DECOMMISSIONED
         elif command.kind == pb.ROBOT_COMMAND_KIND_RECOMMISSION:
             robot.mode = pb.ROBOT_MODE_IDLE
+
+    def stop_all_humans(self, reason: str) -> None:
+        """Tell every worker to stop where they are (the human-aware planner is gone)."""
+        for human_id in self.humans:
+            self.apply_instruction(
+                pb.HumanInstruction(human_id=human_id, kind=pb.INSTRUCTION_KIND_STOP, reason=reason)
+            )
 
     def stop_all_robots(self) -> None:
         """Fail safe: every robot drops its plan and stands still (the fleet manager is gone)."""
@@ -699,7 +706,19 @@ class World:
             )
             for rack_id, node in sorted(self.rack_node.items())
         ]
+        assignments = [
+            pb.HumanAssignment(
+                id=h.assignment.id,
+                human_id=h.id,
+                kind=h.assignment.kind,  # type: ignore[arg-type]
+                target=h.assignment.target,
+                dwell_s=h.assignment.dwell_s,
+            )
+            for h in self.humans.values()
+            if h.assignment is not None
+        ]
         return pb.WorldSnapshot(
+            assignments=assignments,
             robots=self.robot_states(),
             humans=self.human_states(),
             racks=racks,

@@ -296,7 +296,7 @@ class WorldCounters(_message.Message):
     def __init__(self, robot_deliveries: _Optional[int] = ..., human_deliveries: _Optional[int] = ..., encounters: _Optional[int] = ..., collisions: _Optional[int] = ..., rack_violations: _Optional[int] = ..., safety_stops: _Optional[int] = ..., plans_rejected: _Optional[int] = ..., bus_rejects: _Optional[int] = ...) -> None: ...
 
 class WorldSnapshot(_message.Message):
-    __slots__ = ("robots", "humans", "racks", "counters", "sim_ms", "tick", "layout_name")
+    __slots__ = ("robots", "humans", "racks", "counters", "sim_ms", "tick", "layout_name", "assignments")
     ROBOTS_FIELD_NUMBER: _ClassVar[int]
     HUMANS_FIELD_NUMBER: _ClassVar[int]
     RACKS_FIELD_NUMBER: _ClassVar[int]
@@ -304,6 +304,7 @@ class WorldSnapshot(_message.Message):
     SIM_MS_FIELD_NUMBER: _ClassVar[int]
     TICK_FIELD_NUMBER: _ClassVar[int]
     LAYOUT_NAME_FIELD_NUMBER: _ClassVar[int]
+    ASSIGNMENTS_FIELD_NUMBER: _ClassVar[int]
     robots: RobotStates
     humans: HumanStates
     racks: _containers.RepeatedCompositeFieldContainer[RackState]
@@ -311,7 +312,8 @@ class WorldSnapshot(_message.Message):
     sim_ms: int
     tick: int
     layout_name: str
-    def __init__(self, robots: _Optional[_Union[RobotStates, _Mapping]] = ..., humans: _Optional[_Union[HumanStates, _Mapping]] = ..., racks: _Optional[_Iterable[_Union[RackState, _Mapping]]] = ..., counters: _Optional[_Union[WorldCounters, _Mapping]] = ..., sim_ms: _Optional[int] = ..., tick: _Optional[int] = ..., layout_name: _Optional[str] = ...) -> None: ...
+    assignments: _containers.RepeatedCompositeFieldContainer[HumanAssignment]
+    def __init__(self, robots: _Optional[_Union[RobotStates, _Mapping]] = ..., humans: _Optional[_Union[HumanStates, _Mapping]] = ..., racks: _Optional[_Iterable[_Union[RackState, _Mapping]]] = ..., counters: _Optional[_Union[WorldCounters, _Mapping]] = ..., sim_ms: _Optional[int] = ..., tick: _Optional[int] = ..., layout_name: _Optional[str] = ..., assignments: _Optional[_Iterable[_Union[HumanAssignment, _Mapping]]] = ...) -> None: ...
 
 class PlanStep(_message.Message):
     __slots__ = ("resource", "enter_ms", "exit_ms", "action")

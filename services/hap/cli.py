@@ -1,0 +1,35 @@
+"""aisle hap: the human-aware planner. Workers take precedence: it plans their paths, makes
+the robots yield (through the fleet manager), and reacts to intention recognition reports.
+
+--hir-mode nhir ignores HIR (robots react only through their safety stop); shir and phir use
+the simple and the proposed HIR. Run the simulator with --human-plans hap so that workers
+wait for this planner's instructions.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "run the human-aware planner"
+LIVE_ARGS: list[str] = []
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The human-aware planner's own options."""
+    parser.add_argument("--layout", help="warehouse layout, the simulator's (default 'default')")
+    parser.add_argument("--hir-mode", choices=["nhir", "shir", "phir"], help="default phir")
+    parser.add_argument("--interrupt", choices=["all", "near"], help="default all (the paper)")
+    parser.add_argument(
+        "--fleet-timeout",
+        dest="fleet_timeout_s",
+        type=float,
+        help="seconds to wait for the fleet manager's reply (default 2)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the human-aware planner with the given options."""
+    from services.cli import settings_from_args
+    from services.hap.service import HapSettings, run_hap
+
+    return run_hap(settings_from_args(HapSettings, args))

@@ -1,0 +1,148 @@
+"""The ``hap`` service: the :class:`HumanAwarePlanner` on the bus.
+
+It takes part in the simulator's clock as ``hap``. Each tick it takes the worker and robot
+states, new assignments and HIR reports published before the tick, runs one planner cycle
+(which asks the fleet manager over ``@rpc/fleet``, request/reply with a timeout), publishes
+the workers' instructions and its ``human_replan`` events, then acknowledges the tick.
+
+Failures, and who notices them: if ``fleet`` does not answer, the planner says it cannot plan
+and tells the worker to stop (it never guesses); if ``hap`` dies, robots keep their plans and
+the simulator (which watches ``hap``'s liveliness token first) tells every worker to stop; a
+restarted ``hap`` rebuilds its state from the simulator's world state (workers' positions
+and current assignments) and plans every worker afresh.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from services.common.bus import Bus, QoS
+from services.common.clock import LockstepParticipant
+from services.common.layout import load_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.runtime import ServiceContext, service_context
+from services.common.settings import ServiceSettings
+from services.hap.planner import HapConfig, HapOutput, HumanAwarePlanner
+
+
+class HapSettings(ServiceSettings):
+    """Settings of the human-aware planner (env prefix ``AISLE_``)."""
+
+    layout: str = Field("default", description="the warehouse layout (the simulator's)")
+    hir_mode: str = Field(
+        "phir",
+        pattern="^(nhir|shir|phir)$",
+        description="nhir: ignore HIR; shir / phir: react to its reports",
+    )
+    interrupt: str = Field(
+        "all",
+        pattern="^(all|near)$",
+        description="interrupt every robot (the paper) or only near ones",
+    )
+    fleet_timeout_s: float = Field(2.0, gt=0, description="how long to wait for the fleet")
+
+
+class BusFleetClient:
+    """Requests to the fleet manager over ``@rpc/fleet``."""
+
+    def __init__(self, bus: Bus, timeout_s: float) -> None:
+        self.bus, self.timeout_s = bus, timeout_s
+
+    def request(self, request: pb.FleetRequest) -> pb.FleetReply:
+        """Send one request; raises RequestFailed when the fleet does not answer in time."""
+        reply = self.bus.request(
+            self.bus.keys.rpc("fleet"), request, pb.FleetReply, timeout=self.timeout_s
+        )
+        return reply  # type: ignore[return-value]
+
+
+def run_hap(settings: HapSettings) -> int:
+    """Run the human-aware planner until stopped."""
+    with service_context("hap", settings) as ctx:
+        layout = load_layout(settings.layout)
+        config = HapConfig(mode=settings.hir_mode, interrupt=settings.interrupt)  # type: ignore[arg-type]
+        planner = HumanAwarePlanner(
+            layout, BusFleetClient(ctx.bus, settings.fleet_timeout_s), config
+        )
+        return HapLoop(ctx, planner).run()
+
+
+class HapLoop:
+    """The tick loop of the hap service."""
+
+    def __init__(self, ctx: ServiceContext, planner: HumanAwarePlanner) -> None:
+        self.ctx, self.planner = ctx, planner
+        keys = ctx.keys
+        self.participant = LockstepParticipant(
+            ctx.bus,
+            "hap",
+            inputs=[
+                (keys.human_states(), pb.HumanStates),
+                (keys.robot_states(), pb.RobotStates),
+                (keys.human_assignment(), pb.HumanAssignment),
+                (keys.hir(), pb.HirReport),
+            ],
+        )
+        ctx.health_counters = lambda: {
+            "humans": len(planner.humans),
+            "fleet_failures": planner.fleet_failures,
+            "human_replans": sum(t.replans for t in planner.humans.values()),
+        }
+
+    def run(self) -> int:
+        ctx, planner = self.ctx, self.planner
+        self.participant.start()
+        self._rebuild()
+        humans: pb.HumanStates | None = None
+        robots: pb.RobotStates | None = None
+        while not ctx.stopping.is_set():
+            step = self.participant.next_tick(timeout=0.5)
+            if step is None:
+                continue
+            tick, inputs = step
+            reports: list[pb.HirReport] = []
+            for item in inputs:
+                message = item.message
+                if isinstance(message, pb.HumanStates):
+                    humans = message
+                elif isinstance(message, pb.RobotStates):
+                    robots = message
+                elif isinstance(message, pb.HumanAssignment):
+                    planner.assign(message)
+                elif isinstance(message, pb.HirReport):
+                    reports.append(message)
+            planner.observe(humans, robots)
+            for report in reports:
+                planner.on_hir(report)
+            self._publish(planner.step(int(tick.sim_ms)))
+            self.participant.ack(tick)
+        return 0
+
+    def _rebuild(self) -> None:
+        """A (re)started planner learns the workers and their tasks from the simulator."""
+        ctx = self.ctx
+        for _ in range(20):
+            replies = ctx.bus.query(ctx.keys.rpc("world_state"), pb.WorldSnapshot, timeout=1.0)
+            if replies:
+                snapshot: pb.WorldSnapshot = replies[0].message  # type: ignore[assignment]
+                self.planner.observe(snapshot.humans, snapshot.robots)
+                for assignment in snapshot.assignments:
+                    self.planner.assign(assignment)
+                ctx.log.info(
+                    "state rebuilt",
+                    extra={
+                        "humans": len(snapshot.humans.humans),
+                        "assignments": len(snapshot.assignments),
+                    },
+                )
+                return
+            if ctx.stopping.wait(0.5):
+                return
+        ctx.log.warning("no world state yet: starting empty")
+
+    def _publish(self, out: HapOutput) -> None:
+        bus, keys = self.ctx.bus, self.ctx.keys
+        for instruction in out.instructions:
+            bus.publish(keys.human_instruction(instruction.human_id), instruction, QoS.COMMAND)
+        for event in out.events:
+            bus.publish(keys.events("human_replan"), event, QoS.COMMAND)
