@@ -946,8 +946,9 @@ def default_layout() -> Layout:
         lanes=tuple(Lane(_nid(*a), _nid(*b)) for a, b in lane_order),
         racks=racks,
         stations=stations,
-        chargers=tuple(_nid(*c) for c in sorted((c for c, _, _ in chargers),
-                                                 key=lambda c: (c[1], c[0]))),
+        chargers=tuple(
+            _nid(*c) for c in sorted((c for c, _, _ in chargers), key=lambda c: (c[1], c[0]))
+        ),
         entries=(_nid(*entry),),
         human_nodes=tuple(_nid(*c) for c in human),
         human_edges=tuple((_nid(*a), _nid(*b)) for a, b in human_edges),

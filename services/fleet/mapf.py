@@ -199,7 +199,9 @@ class Reservations:
     def reserve(self, owner: str, path: Sequence[Visit]) -> None:
         """Reserve every stay and move of ``path`` for ``owner``."""
         for k, (cell, enter, exit_) in enumerate(path):
-            self.timelines.reserve(owner, self._names[cell], enter, FOREVER if exit_ is None else exit_)
+            self.timelines.reserve(
+                owner, self._names[cell], enter, FOREVER if exit_ is None else exit_
+            )
             self._windows.pop(cell, None)
             if k:
                 self._moves.add(self.move_key(path[k - 1][0], cell, enter))
@@ -237,11 +239,12 @@ def sipp(
     """The earliest-arrival plan from ``start`` (at step 0) to stay on ``goal`` forever.
 
     A* over ``(cell, safe interval)`` with earliest-arrival labels. From a state in cell c,
-    interval ``[., end)``, entered at g, a move to neighbour c' may enter it at
-    ``t = max(g + 1, start(w'))`` for each safe interval w' of c', if ``t <= end`` (the agent
-    waits in c until ``t - 1``), t is inside w', and the move does not swap with a reserved one
-    (else t + 1, ...). ``heuristic[c]`` is a consistent lower bound of the steps from c to the
-    goal (the BFS distance). Returns ``(plan or None, expansions)``; raises
+    interval ``[., end)``, entered at g, a move to neighbour c' enters it at
+    ``t = max(g + 1, start(w'))`` for each safe interval w' of c' still open at g + 1, if
+    ``t <= end`` (the agent waits in c until ``t - 1``) and the move does not swap with a
+    reserved one. A swap at t means another agent enters c at t, so ``t = end`` and no later
+    entry is possible either. ``heuristic[c]`` is a consistent lower bound of the steps from c
+    to the goal (the BFS distance). Returns ``(plan or None, expansions)``; raises
     :class:`PlanningTimeout` once ``time.perf_counter()`` passes ``deadline``.
     """
     neighbours = grid.neighbours
@@ -274,20 +277,16 @@ def sipp(
         earliest = g + 1
         for nxt in neighbours[cell]:
             s2, e2 = windows(nxt)
-            j = bisect.bisect_right(e2, earliest)  # the first interval still open at g + 1
-            while j < len(s2):
+            # from the first interval still open at g + 1; t < e2[j] holds by construction
+            for j in range(bisect.bisect_right(e2, earliest), len(s2)):
                 t = s2[j] if s2[j] > earliest else earliest
-                if t > end:
-                    break
-                stop = min(e2[j] - 1, end)  # the last step at which entering is possible
-                while t <= stop and (t * n + nxt) * n + cell in moves:
-                    t += 1
+                if t > end or (t * n + nxt) * n + cell in moves:
+                    break  # a swap at t means the other agent enters ``cell`` at t = end
                 key2 = nxt + n * j
-                if t <= stop and key2 not in closed and t < arrival.get(key2, FOREVER):
+                if key2 not in closed and t < arrival.get(key2, FOREVER):
                     arrival[key2] = t
                     parent[key2] = key
                     heapq.heappush(heap, (t + heuristic[nxt], -t, nxt, j))
-                j += 1
     return None, expansions
 
 
@@ -397,6 +396,8 @@ def prioritised_pass(
     paths: list[list[Visit] | None] = [None] * len(tasks)
     expansions = 0
     for i in priorities:
+        if time.perf_counter() > deadline:
+            return paths, True, expansions
         task = tasks[i]
         try:
             path, count = sipp(

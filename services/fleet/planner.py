@@ -64,8 +64,11 @@ _FREE_CACHE_SIZE = 4096
 _VIRTUAL = FOREVER + 1  # window key of the virtual origin of a plan starting mid-lane
 _RETIME_SLACK_MS = 3000  # a timed route this much later than its route search predicted: try more
 
-Transition = tuple[int, int, bool]
-"""A lane traversal: (speed level at the far node, duration ms, exceeds the slow speed)."""
+_RIDE_TOLERANCE = 0.1  # m/s a robot held to a plan's lane average may fall short of its exit speed
+
+Transition = tuple[int, int, bool, bool, bool]
+"""A lane traversal: (speed level at the far node, duration ms, exceeds the slow speed,
+needs the robot exactly on its profile, leaves it exactly on its profile)."""
 
 Spans = Mapping[str, Sequence[tuple[int, int]]]
 """Time spans ``[start, end)`` in ms per resource."""
@@ -326,21 +329,32 @@ class MotionModel:
         return ((fast_ms, True), (crawl_ms, False)) if crawl_ms > fast_ms else ((fast_ms, False),)
 
     def _transitions(self, length: float) -> tuple[tuple[Transition, ...], ...]:
-        limits, slow = self.limits, self.slow_speed
+        """Per level, the lane traversals a robot following a plan can actually drive.
+
+        The simulated robot holds itself to the plan's schedule, which is linear along each
+        lane: after a lane it has at least the lane's average speed, or exactly the plan's
+        speed if it accelerated at full rate all along (from rest or from such a lane). So a
+        traversal either accelerates at full rate (and needs the robot exactly on profile) or
+        averages at least its exit speed (less a small tolerance); nothing else is offered.
+        """
+        limits, slow, top = self.limits, self.slow_speed, self.limits.max_speed
         table = []
         for v0 in self.levels:
             options: list[Transition] = []
             for k1, v1 in enumerate(self.levels):
                 if not reachable(v0, v1, length, limits):
                     continue
-                fast = lane_time_s(v0, v1, length, limits, limits.max_speed)
-                if max(v0, v1) <= slow + 1e-6:
-                    capped = lane_time_s(v0, v1, length, limits, slow)
-                    if capped > fast + 1e-9:
-                        options.append((k1, self._ms(fast), True))
-                    options.append((k1, self._ms(capped), False))
-                else:
-                    options.append((k1, self._ms(fast), True))
+                full_rate = v1 > v0 and v1 * v1 >= v0 * v0 + 2 * limits.accel * length - 1e-6
+                exact = full_rate or v1 == 0 or v1 >= top - 1e-6
+                at_top = lane_time_s(v0, v1, length, limits, top)
+                variants = [(at_top, max(v0, v1) > slow + 1e-6)]
+                if not variants[0][1]:
+                    crawling = lane_time_s(v0, v1, length, limits, slow)
+                    if crawling > at_top + 1e-9:
+                        variants = [(at_top, True), (crawling, False)]
+                for seconds, fast in variants:
+                    if full_rate or length / seconds >= v1 - _RIDE_TOLERANCE:
+                        options.append((k1, self._ms(seconds), fast, full_rate, exact))
             table.append(tuple(sorted(options, key=lambda t: (t[1], t[0]))))
         return tuple(table)
 
@@ -600,14 +614,16 @@ class _Label:
 
     Standing (level 0): arrived at ``lo``, may leave from ``ready`` up to ``hi`` (the window's
     last exit). Moving: passes the node at any time in ``[lo, hi]`` (the chain since the last
-    stop shifts rigidly). ``duration`` is the lane traversal that led here.
+    stop shifts rigidly); ``exact``: the robot is known to be at exactly this speed (not
+    faster). ``duration`` is the lane traversal that led here.
     """
 
-    __slots__ = ("alive", "duration", "hi", "index", "level", "lo", "parent", "ready")
+    __slots__ = ("alive", "duration", "exact", "hi", "index", "level", "lo", "parent", "ready")
 
-    def __init__(self, index: int, level: int, lo: int, hi: int) -> None:
+    def __init__(self, index: int, level: int, exact: bool, lo: int, hi: int) -> None:
         self.index = index
         self.level = level
+        self.exact = exact
         self.lo = lo
         self.hi = hi
         self.ready = lo
@@ -668,14 +684,14 @@ def retime(
     ]
     budget = _Budget(query)
     standing: dict[tuple[int, int], _Label] = {}
-    passing: dict[tuple[int, int, int], list[_Label]] = {}
+    passing: dict[tuple[int, int, int, bool], list[_Label]] = {}
     if query.heading_to is None:
         window, last = _start_window(source, query)
-        first = _Label(0, 0, query.start_ms, last)
+        first = _Label(0, 0, True, query.start_ms, last)
         first.ready = query.ready_ms
         standing[0, window] = first
     else:
-        first = _Label(0, 0, query.start_ms, query.start_ms)
+        first = _Label(0, 0, True, query.start_ms, query.start_ms)
     counter = itertools.count()
     heap = [(query.start_ms + row(0)[0], 0, next(counter), first)]
     dwell, slack = query.goal_dwell_ms, query.slack_ms
@@ -694,8 +710,8 @@ def retime(
         lane, nxt = lanes[i], nodes[i + 1]
         next_row = row(i + 1)
         stoppable = can_stop[i + 1]
-        for level, duration, fast in model.moves[lane][label.level]:
-            if not stoppable[level]:
+        for level, duration, fast, needs_exact, exact in model.moves[lane][label.level]:
+            if not stoppable[level] or (needs_exact and not label.exact):
                 continue
             l_starts, l_lasts = source.get(lane, fast)
             n_starts, n_lasts = source.get(nxt, fast_level[level])
@@ -711,7 +727,9 @@ def retime(
                 while b < len(n_starts) and n_starts[b] <= a_hi:
                     lo = max(a_lo, n_starts[b])
                     hi = n_lasts[b] if level == 0 else min(a_hi, n_lasts[b])
-                    new = _push_label(standing, passing, i + 1, n_starts[b], level, lo, hi, slack)
+                    new = _push_label(
+                        standing, passing, (i + 1, n_starts[b], level, exact), lo, hi, slack
+                    )
                     b += 1
                     if new is not None:
                         new.parent, new.duration = label, duration
@@ -721,24 +739,24 @@ def retime(
 
 def _push_label(
     standing: dict[tuple[int, int], _Label],
-    passing: dict[tuple[int, int, int], list[_Label]],
-    index: int,
-    window: int,
-    level: int,
+    passing: dict[tuple[int, int, int, bool], list[_Label]],
+    state: tuple[int, int, int, bool],
     lo: int,
     hi: int,
     slack: int,
 ) -> _Label | None:
-    """A new label unless an existing one dominates it (retiring the ones it dominates)."""
+    """A label for ``state`` = (position, window, level, exact) unless an existing one
+    dominates it (retiring the ones it dominates)."""
+    index, window, level, exact = state
     if level == 0:
         old = standing.get((index, window))
         if old is not None:
             if old.lo <= lo:
                 return None
             old.alive = False
-        new = standing[index, window] = _Label(index, 0, lo, hi)
+        new = standing[index, window] = _Label(index, 0, True, lo, hi)
         return new
-    group = passing.setdefault((index, window, level), [])
+    group = passing.setdefault(state, [])
     for other in group:
         if other.lo <= lo and other.hi + slack >= hi:
             return None
@@ -748,7 +766,7 @@ def _push_label(
             other.alive = False
         else:
             kept.append(other)
-    new = _Label(index, level, lo, hi)
+    new = _Label(index, level, exact, lo, hi)
     kept.append(new)
     group[:] = kept
     return new
