@@ -106,8 +106,9 @@ class Recorder:
     def _write(self, data: dict[str, object]) -> None:
         self.file.write(json.dumps(data, sort_keys=True, separators=(",", ":")) + "\n")
 
-    def cycle(self, events: list[pb.Event]) -> None:
-        """Record the world as it is after a cycle, with that cycle's events."""
+    def cycle(self, events: list[pb.Event], hir: list[pb.HirReport] = ()) -> None:
+        """Record the world as it is after a cycle, with that cycle's events (the simulator's
+        and other services' replans) and the HIR reports it received."""
         world = self.world
         self._write(
             {
@@ -139,6 +140,11 @@ class Recorder:
                     for h in world.humans.values()
                 ],
                 "events": [MessageToDict(e, preserving_proto_field_name=True) for e in events],
+                **(
+                    {"hir": [MessageToDict(r, preserving_proto_field_name=True) for r in hir]}
+                    if hir
+                    else {}
+                ),
             }
         )
 
@@ -203,6 +209,7 @@ class SimLoop:
         self.inbox: Inbox[Received] = Inbox(maxlen=100_000)
         self.participants = _Participants(self.inbox)
         self.foreign_events: list[pb.Event] = []  # other services' events, for the record
+        self.hir_reports: list[pb.HirReport] = []  # for the record: detection delay, accuracy
         self.pending: list[Received] = []  # inputs received while waiting for acknowledgements
         self.acks: dict[int, set[str]] = {}
         self.fleets: set[str] = set()
@@ -226,6 +233,8 @@ class SimLoop:
                 (keys.human_instruction(), pb.HumanInstruction),
                 (keys.clock_ack(), pb.TickAck),
                 (keys.events("human_replan"), pb.Event),
+                (keys.events("replan"), pb.Event),
+                (keys.hir(), pb.HirReport),
             ],
             self.inbox.put,
         )
@@ -298,8 +307,8 @@ class SimLoop:
                         self.keys.human_assignment(assignment.human_id), assignment, QoS.COMMAND
                     )
                 if self.recorder:
-                    self.recorder.cycle([*events, *self.foreign_events])
-                self.foreign_events = []
+                    self.recorder.cycle([*events, *self.foreign_events], self.hir_reports)
+                self.foreign_events, self.hir_reports = [], []
                 if time.monotonic() - last_progress > 10.0:
                     last_progress = time.monotonic()
                     self.ctx.log.info(
@@ -359,6 +368,8 @@ class SimLoop:
                 world.apply_instruction(message)
             elif isinstance(message, pb.Event):
                 self.foreign_events.append(message)
+            elif isinstance(message, pb.HirReport):
+                self.hir_reports.append(message)
 
     def _sort_in(self, items: list[Received]) -> None:
         """Acknowledgements to the ack book, everything else to the pending inputs."""
