@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--fleet-timeout",
         dest="fleet_timeout_s",
         type=float,
-        help="seconds to wait for the fleet manager's reply (default 2)",
+        help="seconds to wait for the fleet manager's reply (default 10)",
     )
 
 

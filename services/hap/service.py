@@ -39,7 +39,7 @@ class HapSettings(ServiceSettings):
         pattern="^(all|near)$",
         description="interrupt every robot (the paper) or only near ones",
     )
-    fleet_timeout_s: float = Field(2.0, gt=0, description="how long to wait for the fleet")
+    fleet_timeout_s: float = Field(10.0, gt=0, description="how long to wait for the fleet")
 
 
 class BusFleetClient:

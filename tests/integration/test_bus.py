@@ -98,7 +98,7 @@ def test_a_killed_process_token_disappears_and_a_watcher_sees_it(router, site):
             while (token_key, True) not in changes and time.monotonic() < deadline:
                 time.sleep(0.02)
             assert (token_key, True) in changes
-            assert token_key in bus.alive_now(keys.alive())
+            assert token_key in bus.alive_now(keys.alive(), timeout=5.0)
             os.killpg(proc.pid, signal.SIGKILL)
             killed_at = time.monotonic()
             while (token_key, False) not in changes and time.monotonic() < killed_at + 10:
