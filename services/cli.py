@@ -24,6 +24,7 @@ SERVICES: dict[str, str] = {
     "sim": "services.sim.cli",
     "fleet": "services.fleet.cli",
     "hap": "services.hap.cli",
+    "hir": "services.hir.cli",
 }
 
 
@@ -190,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_replay_parser(commands)
     add_scenario_parser(commands)
+    from services.hir.eval_cli import add_hir_convert_parser, add_hir_eval_parser
+
+    add_hir_eval_parser(commands)
+    add_hir_convert_parser(commands)
     return parser
 
 

@@ -1,0 +1,110 @@
+"""Intention recognition and the human-aware planner over a real router, with the whole stack."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from services.common.layout import load_layout
+from services.sim.scenario import DeviationSpec, generate_scenario, save_scenario
+from tests.conftest import aisle_cmd, spawn, stop
+
+pytestmark = pytest.mark.integration
+
+DURATION_S = 120
+
+
+def deviating_scenario(path: Path) -> tuple[Path, str]:
+    """One worker who, 25 s in, leaves their path for the far corner goal zone."""
+    layout = load_layout("default")
+    base = generate_scenario(layout, 7, robots=8, humans=1, duration_s=DURATION_S)
+    target = "n26_19"  # the north-east corner goal: the worker starts at the south entry
+    assert target in layout.human_goals
+    scenario = dataclasses.replace(
+        base, deviations=(DeviationSpec(human="h1", at_s=25.0, targets=(target,), linger_s=8),)
+    )
+    save_scenario(scenario, path)
+    return path, target
+
+
+def run_stack(router: str, site: str, scenario: Path, record: Path, mode: str) -> list[dict]:
+    services = [
+        spawn(aisle_cmd("fleet", "--connect", router, "--site", site)),
+        spawn(aisle_cmd("hap", "--connect", router, "--site", site, "--hir-mode", mode)),
+    ]
+    wait_for = "fleet,hap"
+    if mode != "nhir":
+        services.append(
+            spawn(aisle_cmd("hir", "--connect", router, "--site", site, "--hir-mode", mode))
+        )
+        wait_for += ",hir"
+    sim = spawn(
+        aisle_cmd(
+            "sim",
+            "--connect",
+            router,
+            "--site",
+            site,
+            "--clock",
+            "lockstep",
+            "--scenario",
+            str(scenario),
+            "--human-plans",
+            "hap",
+            "--wait-for",
+            wait_for,
+            "--record",
+            str(record),
+        )
+    )
+    try:
+        out, _ = sim.communicate(timeout=400)
+        assert sim.returncode == 0, out[-3000:]
+    finally:
+        stop(sim)
+        logs = [stop(p) for p in services]
+    lines = [json.loads(x) for x in record.read_text().splitlines()]
+    assert lines[-1]["kind"] == "end", logs
+    return lines
+
+
+@pytest.mark.timeout(400)
+def test_hir_flags_the_deviation_and_names_the_destination(router, site, tmp_path):
+    scenario, target = deviating_scenario(tmp_path / "scenario.json")
+    lines = run_stack(router, site, scenario, tmp_path / "phir.jsonl", "phir")
+    cycles = [x for x in lines if x["kind"] == "cycle"]
+    started = next(c["t"] for c in cycles if c["humans"][0][4])
+    arrived = next(c["t"] for c in cycles if c["t"] > started and not c["humans"][0][4])
+    reports = [(c["t"], r) for c in cycles for r in c.get("hir", []) if r.get("deviating")]
+    assert reports, "HIR reported the deviation"
+    flagged = reports[0][0]
+    # The worker leaves the allowed area within about a second of turning away; then 4
+    # cycles of the paper's rule, and one cycle of transport.
+    assert started <= flagged <= started + 3000, (started, flagged)
+    named = [
+        t
+        for t, r in reports
+        if t < arrived
+        and (
+            target in {p["goal"] for p in r.get("paths", [])}
+            or max(r.get("goals", []), key=lambda g: g.get("probability", 0.0))["goal"] == target
+        )
+    ]
+    assert named, "the true destination was predicted before the worker got there"
+    hap = [e["human_replan"] for c in cycles for e in c["events"] if "human_replan" in e]
+    assert any(h.get("cause") == "REPLAN_CAUSE_HIR" for h in hap), "hap reacted to HIR"
+    assert lines[-1]["counters"]["collisions"] == 0
+
+
+@pytest.mark.timeout(600)
+def test_phir_avoids_encounters_that_nhir_has(router, tmp_path):
+    scenario, _ = deviating_scenario(tmp_path / "scenario.json")
+    phir = run_stack(router, "cmp-phir", scenario, tmp_path / "phir.jsonl", "phir")[-1]
+    nhir = run_stack(router, "cmp-nhir", scenario, tmp_path / "nhir.jsonl", "nhir")[-1]
+    print(json.dumps({"phir": phir["counters"], "nhir": nhir["counters"]}), file=sys.stderr)
+    assert phir["counters"]["collisions"] == 0 and nhir["counters"]["collisions"] == 0
+    assert phir["counters"]["encounters"] <= nhir["counters"]["encounters"]

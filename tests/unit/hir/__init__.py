@@ -1,0 +1,1 @@
+"""Human intention recognition: the estimator library, the evaluation and the converters."""
