@@ -14,6 +14,7 @@ it is undone in reverse order.
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import signal
 import threading
@@ -34,9 +35,11 @@ def _raise_system_exit(signum: int, _frame: object) -> None:
 
 
 def install_signal_handlers() -> None:
-    """Turn SIGTERM into SystemExit (Ctrl-C already raises KeyboardInterrupt)."""
+    """Turn SIGTERM into SystemExit (Ctrl-C already raises KeyboardInterrupt); SIGUSR1 dumps
+    every thread's stack to stderr (to see where a live process is stuck)."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_system_exit)
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 @dataclass

@@ -80,6 +80,9 @@ class FleetConfig:
     delay_replan_ms: int = 2_000
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
+    plan_expansions: int = 20_000  # search budget per robot (states expanded, not seconds:
+    # lockstep runs must not depend on the machine's speed); a robot that gets no plan within
+    # it fails and is retried, instead of a failing search exploring for seconds
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
@@ -433,7 +436,7 @@ class FleetManager:
                 goal_hold_ms=self.config.goal_hold_ms,
                 carrying=request.carrying,
                 loaded_forbidden=request.loaded_forbidden - {goal},
-                max_expansions=20_000,
+                max_expansions=self.config.plan_expansions // 4,
             )
             try:
                 plan = self.table.submit(attempt, now_ms=self.now_ms, repair=False)
@@ -627,6 +630,7 @@ class FleetManager:
             goal_hold_ms=hold,
             carrying=carrying,
             loaded_forbidden=forbidden - {goal},
+            max_expansions=self.config.plan_expansions,
         )
 
     def _plan_current(self, view: RobotView, job: Job | None, cause: int, detail: str = "") -> bool:

@@ -281,6 +281,10 @@ class MotionModel:
         self.slow_speed = min(slow_speed, self.limits.max_speed)
         self.levels = speed_levels(graph, self.slow_speed)
         self.fast_level = tuple(v > self.slow_speed + 1e-6 for v in self.levels)
+        # The level that only exists for slow zones (None if it is also a natural one).
+        natural = speed_levels(graph, 0.0)
+        slow = self.slow_speed
+        self.crawl_level = None if slow in natural else self.levels.index(slow)
         neighbors: dict[str, list[tuple[str, str]]] = {n: [] for n in graph.layout.nodes}
         by_length: dict[float, tuple[tuple[Transition, ...], ...]] = {}
         self.moves: dict[str, tuple[tuple[Transition, ...], ...]] = {}
@@ -388,17 +392,15 @@ class WindowSource:
     """Free windows of resources for one search, cached for its duration.
 
     ``get(resource, fast)`` gives the usable windows; with ``fast``, slow-zone intervals count
-    as busy (a robot faster than the slow speed must stay out of them). The default instance
-    has no reservations at all.
+    as busy (a robot faster than the slow speed must stay out of them). ``slowed`` holds the
+    resources with slow zones. The base class has no reservations at all.
     """
+
+    slowed: frozenset[str] = frozenset()
 
     def get(self, resource: str, fast: bool) -> Windows:
         """The usable free windows of ``resource``."""
         return ALWAYS_FREE
-
-    def slowed(self, resource: str) -> bool:
-        """Whether ``resource`` has slow-zone intervals."""
-        return False
 
 
 class _TableWindows(WindowSource):
@@ -412,27 +414,25 @@ class _TableWindows(WindowSource):
         self._own = store.resources_of(ignore)
         self._blocks = blocks
         self._slow = slow
-        self._cache: dict[tuple[str, bool], Windows] = {}
-
-    def slowed(self, resource: str) -> bool:
-        """Whether ``resource`` has slow-zone intervals (table or request)."""
-        return resource in self._slow or self._store.has(resource, Kind.SLOW)
+        self.slowed = frozenset(slow) | store.resources_with(Kind.SLOW)
+        self._plain: dict[str, Windows] = {}
+        self._fast: dict[str, Windows] = {}
 
     def get(self, resource: str, fast: bool) -> Windows:
         """The usable free windows of ``resource`` (slow zones busy when ``fast``)."""
-        fast = fast and self.slowed(resource)
-        found = self._cache.get((resource, fast))
+        cache = self._fast if fast else self._plain
+        found = cache.get(resource)
         if found is None:
+            fast = fast and resource in self.slowed
             extra = list(self._blocks.get(resource, ()))
             if fast:
                 extra += self._slow.get(resource, ())
-            found = self._store.windows(
+            found = cache[resource] = self._store.windows(
                 resource,
                 ignore=self._ignore if resource in self._own else (),
                 extra=extra,
                 include_slow=fast,
             )
-            self._cache[resource, fast] = found
         return found
 
 
@@ -527,6 +527,7 @@ def ftw_astar(
     dist = model.distances(query.goal)
     rate = lane_times.ms_per_m
     options = lane_times.options
+    slowed, windows = source.slowed, source.get
     avoid, goal, dwell = query.avoid, query.goal, query.goal_dwell_ms
     budget = _Budget(query)
     first_moves: tuple[tuple[str, str], ...] | None = None
@@ -559,11 +560,12 @@ def ftw_astar(
             if d_next is None or nxt in avoid or lane in avoid:
                 continue
             h = int(d_next * rate)
-            n_starts, n_lasts = source.get(nxt, False)
-            for duration, fast in options[lane]:
-                if not fast and len(options[lane]) > 1 and not source.slowed(lane):
-                    continue
-                l_starts, l_lasts = source.get(lane, fast)
+            n_starts, n_lasts = windows(nxt, False)
+            lane_options = options[lane]
+            if len(lane_options) > 1 and lane not in slowed:
+                lane_options = lane_options[:1]  # no slow zone: the fast way is the only one
+            for duration, fast in lane_options:
+                l_starts, l_lasts = windows(lane, fast)
                 i = bisect.bisect_left(l_lasts, ready + duration)
                 while i < len(l_starts) and l_starts[i] <= last:
                     t_lo = max(ready, l_starts[i])
@@ -682,6 +684,10 @@ def retime(
         [v * v / (2 * limits.decel) <= remaining[i] + 1e-6 for v in levels]
         for i in range(last_index + 1)
     ]
+    slowed = source.slowed
+    crawl = model.crawl_level
+    if crawl is not None and any(r in slowed for r in itertools.chain(nodes, lanes)):
+        crawl = None  # the route has slow zones: crawling may be needed
     budget = _Budget(query)
     standing: dict[tuple[int, int], _Label] = {}
     passing: dict[tuple[int, int, int, bool], list[_Label]] = {}
@@ -710,9 +716,12 @@ def retime(
         lane, nxt = lanes[i], nodes[i + 1]
         next_row = row(i + 1)
         stoppable = can_stop[i + 1]
+        mid_lane = i == 0 and query.heading_to is not None
         for level, duration, fast, needs_exact, exact in model.moves[lane][label.level]:
-            if not stoppable[level] or (needs_exact and not label.exact):
+            if not stoppable[level] or (needs_exact and not label.exact) or level == crawl:
                 continue
+            if mid_lane and level:
+                continue  # a robot caught mid-lane is timed from rest and stops at the lane's end
             l_starts, l_lasts = source.get(lane, fast)
             n_starts, n_lasts = source.get(nxt, fast_level[level])
             a = bisect.bisect_left(l_lasts, dep_lo + duration)
@@ -989,9 +998,13 @@ class ReservationTable:
                 raise ReservationConflict(
                     f"{owner!r}: {step.resource} [{step.enter_ms}, {step.exit_ms}) is taken"
                 )
+        self._write(plan)
+
+    def _write(self, plan: Plan) -> None:
+        """Write ``plan``'s steps unchecked (to restore a plan just removed)."""
         for step in plan.steps:
-            self.timelines.reserve(owner, step.resource, step.enter_ms, step.exit_ms)
-        self.plans[owner] = plan
+            self.timelines.reserve(plan.owner, step.resource, step.enter_ms, step.exit_ms)
+        self.plans[plan.owner] = plan
 
     def release(self, owner: str) -> Plan | None:
         """Remove everything ``owner`` holds (plan, blocks, slow zones); returns its plan."""
@@ -1044,7 +1057,7 @@ class ReservationTable:
             self.reserve(plan)
         except ReservationConflict:
             if previous is not None:
-                self.reserve(previous)
+                self._write(previous)
             raise
 
     def prune(self, before_ms: int) -> list[str]:
@@ -1135,7 +1148,7 @@ class ReservationTable:
             plan = self._repair(request, plan, frozenset(protected), now)
         if plan is None:
             if previous is not None:
-                self.reserve(previous)
+                self._write(previous)
             assert failure is not None
             raise failure
         return plan
@@ -1151,7 +1164,8 @@ class ReservationTable:
         repair: bool = False,
     ) -> Plan:
         """Plan ``owner``'s request again, from ``start`` at ``start_ms`` if given (e.g. where
-        the robot is now); keeps the old plan and raises :class:`NoPlan` if there is none."""
+        the robot is now); keeps the old plan and raises :class:`NoPlan` if there is none.
+        KeyError if ``owner`` holds no plan."""
         request = self.plans[owner].request
         if start is not None:
             request = dataclasses.replace(request, start=start, heading_to=heading_to)
@@ -1248,9 +1262,9 @@ class ReservationTable:
                 self.reserve(plan)
             return first
         for plan in saved:
-            self.reserve(plan)
+            self._write(plan)
         if current is not None:
-            self.reserve(current)
+            self._write(current)
         return None
 
     def _replan_in_order(

@@ -38,8 +38,10 @@ from typing import NamedTuple
 FOREVER = 2**62
 """A time later than any real one (ms): the end of the last window of every resource."""
 
-DEFAULT_MARGIN_MS = 500
-"""Default clearance margin added past every reserved step's exit (see ``docs/planner.md``)."""
+DEFAULT_MARGIN_MS = 1000
+"""Default clearance margin added past every reserved step's exit (``docs/planner.md``: robots
+run up to ~0.3 s late, the simulator judges in 0.1 s cycles, and its obstacle sensors brake a
+robot that comes within 3 m of a node another robot is still driving away from)."""
 
 
 class Kind(StrEnum):
@@ -138,18 +140,25 @@ def usable_windows(intervals: Iterable[tuple[int, int]], margin_ms: int) -> Wind
     """The usable windows left free by ``intervals`` (``(start, end)`` pairs sorted by start).
 
     A gap ``[g0, g1)`` yields the window ``(g0, g1 - margin_ms)`` when that is not empty: a
-    step entering at ``g0`` or later and leaving by ``g1 - margin_ms`` fits with its margin.
+    step entering at ``g0`` or later and leaving by ``g1 - margin_ms`` fits with its margin
+    (with no margin, two meeting intervals leave room for a zero-length step between them).
     """
     starts: list[int] = []
     lasts: list[int] = []
     cursor = -FOREVER
     for start, end in intervals:
-        if start > cursor and start - margin_ms >= cursor:
-            starts.append(cursor)
-            lasts.append(start - margin_ms)
+        if start - margin_ms >= cursor:
+            if starts and starts[-1] == cursor:  # after an empty interval at the cursor
+                lasts[-1] = max(lasts[-1], start - margin_ms)
+            else:
+                starts.append(cursor)
+                lasts.append(start - margin_ms)
         cursor = max(cursor, end)
-    starts.append(cursor)
-    lasts.append(FOREVER)
+    if starts and starts[-1] == cursor:
+        lasts[-1] = FOREVER
+    else:
+        starts.append(cursor)
+        lasts.append(FOREVER)
     return Windows(starts, lasts)
 
 
@@ -170,6 +179,7 @@ class ResourceTimelines:
         self._lines: dict[tuple[str, Kind], Timeline] = {}
         self._entries: dict[str, list[Entry]] = defaultdict(list)
         self._cache: dict[tuple[str, bool], Windows] = {}
+        self._used: dict[Kind, set[str]] = {kind: set() for kind in Kind}
 
     # writing -------------------------------------------------------------------------------
     def reserve(self, owner: str, resource: str, enter_ms: int, exit_ms: int) -> None:
@@ -195,7 +205,10 @@ class ResourceTimelines:
         """Remove every interval of ``owner`` (all kinds); returns how many were removed."""
         entries = self._entries.pop(owner, [])
         for resource, kind, interval in entries:
-            self._lines[resource, kind].remove(interval)
+            line = self._lines[resource, kind]
+            line.remove(interval)
+            if not len(line):
+                self._used[kind].discard(resource)
             self._invalidate(resource)
         return len(entries)
 
@@ -206,6 +219,8 @@ class ResourceTimelines:
             dropped = line.prune(before_ms)
             if dropped:
                 self._invalidate(resource)
+                if not len(line):
+                    self._used[kind].discard(resource)
                 gone.update((resource, kind, iv) for iv in dropped)
         for owner in list(self._entries):
             kept = [e for e in self._entries[owner] if e not in gone]
@@ -220,6 +235,7 @@ class ResourceTimelines:
         if line is None:
             line = self._lines[resource, kind] = Timeline()
         line.add(interval)
+        self._used[kind].add(resource)
         self._entries[interval.owner].append(Entry(resource, kind, interval))
         self._invalidate(resource)
 
@@ -245,10 +261,13 @@ class ResourceTimelines:
         line = self._lines.get((resource, kind))
         return list(line) if line is not None else []
 
+    def resources_with(self, kind: Kind) -> frozenset[str]:
+        """The resources with at least one interval on their ``kind`` timeline."""
+        return frozenset(self._used[kind])
+
     def has(self, resource: str, kind: Kind) -> bool:
         """Whether ``resource`` has any interval on its ``kind`` timeline."""
-        line = self._lines.get((resource, kind))
-        return line is not None and len(line) > 0
+        return resource in self._used[kind]
 
     def overlapping(
         self, resource: str, start_ms: int, end_ms: int, kinds: Iterable[Kind] = BUSY_KINDS

@@ -1,0 +1,313 @@
+"""Per-agent planning time of the fleet planner, against a plain space-time A* baseline.
+
+**Instances** (fixed seed): on the shipped ``default`` layout, 10, 50 and 100 agents are
+reserved one after the other (prioritised planning, no repair) from random distinct start
+nodes to random distinct goals, starting at random times in the first 30 s and holding their
+goals for the default 10 s. Then 40 *probe* agents (random start free at its start time,
+random goal) are planned against those reservations without being reserved. The same on the
+MovingAI map ``warehouse-10-20-10-2-1`` (imported with
+:func:`~services.common.importers.import_movingai`; skipped if the file is missing) with 100
+agents from its ``random-1`` scenario and 20 probes.
+
+**Measured per probe**: ``plan_ms``, the whole :meth:`ReservationTable.plan` (route search,
+kinematic timing, fallbacks, the reservation-free optimum); ``route_ms``, the route search
+alone (FTW-A*, :func:`~services.fleet.planner.ftw_astar`, lanes at 0.8 x top speed).
+The per-goal distance table behind both heuristics is built before the clock starts (it is
+cached per goal in service) and reported as ``heuristic_ms``.
+
+**Baseline in the same run**: plain space-time A* on the time-expanded graph (states
+``(node, t)``, wait 100 ms or drive a lane), same lane times, same heuristic, same reservation
+checks (:meth:`ResourceTimelines.is_free`), capped at 300k expansions. ``speedup`` is the
+baseline's time over the route search's (median, and over the sum of all probes); both find
+the same arrival up to the baseline's 100 ms waiting grid (``same_arrival`` counts probes where
+they agree within it).
+
+Run: ``python -m benchmarks planner_speed`` (or ``python -m benchmarks.planner_speed``); writes
+``benchmarks/results/planner_speed.json``. About a minute.
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+from benchmarks.common import calibrate, write_result
+from services.common.importers import import_movingai
+from services.common.layout import Layout, load_layout
+from services.common.resources import ResourceGraph
+from services.fleet.planner import (
+    LaneTimes,
+    MotionModel,
+    NoPlan,
+    PlanRequest,
+    ReservationTable,
+    ftw_astar,
+)
+
+NAME = "planner_speed"
+SEED = 7
+SIZES = (10, 50, 100)
+PROBES = 40
+MOVINGAI_MAP = Path(
+    "/work/shared/data/movingai_mapf/warehouse-10-20-10-2-1/warehouse-10-20-10-2-1.map"
+)
+MOVINGAI_AGENTS = 100
+MOVINGAI_PROBES = 20
+ROUTE_SPEED = 0.8
+START_WINDOW_MS = 30_000
+BASELINE_WAIT_MS = 100
+BASELINE_MAX_EXPANSIONS = 300_000
+
+
+def space_time_astar(
+    table: ReservationTable, lane_times: LaneTimes, request: PlanRequest
+) -> tuple[int | None, int]:
+    """Earliest arrival of ``request`` by A* over ``(node, t)``: wait ``BASELINE_WAIT_MS`` on
+    a node or drive a lane in its fixed time; every step checked against the table. Returns
+    (arrival or None, expansions)."""
+    query = table.query(request)
+    model, free = table.model, table.timelines.is_free
+    ignore = {request.owner}
+    dist, rate = model.distances(request.goal), lane_times.ms_per_m
+    start, goal, t0, dwell = request.start, request.goal, request.start_ms, query.goal_dwell_ms
+    if start not in dist or not free(start, t0, t0, ignore):
+        return None, 0
+    heap = [(t0 + int(dist[start] * rate), t0, start)]
+    closed: set[tuple[str, int]] = set()
+    expansions = 0
+    while heap:
+        _, t, node = heapq.heappop(heap)
+        if (node, t) in closed:
+            continue
+        closed.add((node, t))
+        if node == goal and free(node, t, t + dwell, ignore):
+            return t, expansions
+        expansions += 1
+        if expansions > BASELINE_MAX_EXPANSIONS:
+            return None, expansions
+        if free(node, t, t + BASELINE_WAIT_MS, ignore):
+            later = t + BASELINE_WAIT_MS
+            heapq.heappush(heap, (later + int(dist[node] * rate), later, node))
+        for nxt, lane in model.neighbors[node]:
+            if nxt not in dist:
+                continue
+            d = lane_times.options[lane][0][0]
+            if free(lane, t, t + d, ignore) and free(nxt, t + d, t + d, ignore):
+                heapq.heappush(heap, (t + d + int(dist[nxt] * rate), t + d, nxt))
+    return None, expansions
+
+
+def _quantiles(values: list[float]) -> dict[str, float]:
+    ordered = sorted(values)
+    if not ordered:
+        return {}
+
+    def at(q: float) -> float:
+        return round(ordered[min(len(ordered) - 1, int(q * len(ordered)))], 3)
+
+    return {
+        "p50": at(0.5),
+        "p95": at(0.95),
+        "max": round(ordered[-1], 3),
+        "mean": round(statistics.fmean(ordered), 3),
+    }
+
+
+def reserve_agents(
+    table: ReservationTable, pairs: list[tuple[str, str]], rng: random.Random
+) -> dict[str, Any]:
+    """Plan and reserve one agent per (start, goal) pair, in order; returns counts."""
+    started = time.perf_counter()
+    failed = 0
+    for k, (start, goal) in enumerate(pairs):
+        try:
+            table.plan_and_reserve(
+                f"a{k}", start, goal, 100 * rng.randrange(START_WINDOW_MS // 100), repair=False
+            )
+        except NoPlan:
+            failed += 1
+    return {
+        "agents": len(pairs),
+        "reserved": len(pairs) - failed,
+        "failed": failed,
+        "reserve_s": round(time.perf_counter() - started, 2),
+    }
+
+
+def probe_requests(
+    table: ReservationTable, nodes: list[str], count: int, rng: random.Random
+) -> list[PlanRequest]:
+    """``count`` probe requests whose start node is free at their start time."""
+    requests: list[PlanRequest] = []
+    while len(requests) < count:
+        start, goal = rng.sample(nodes, 2)
+        start_ms = 100 * rng.randrange(START_WINDOW_MS // 100)
+        if table.timelines.is_free(start, start_ms, start_ms):
+            requests.append(PlanRequest("probe", start, goal, start_ms))
+    return requests
+
+
+def measure(table: ReservationTable, requests: list[PlanRequest]) -> dict[str, Any]:
+    """Time the planner, its route search and the space-time baseline on every probe."""
+    model = table.model
+    lane_times = model.lane_times(ROUTE_SPEED)
+    plan_ms, route_ms, base_ms, heur_ms = [], [], [], []
+    route_exp, base_exp, cost_ratio = [], [], []
+    same = capped = failed = 0
+    for request in requests:
+        started = time.perf_counter()
+        model.distances(request.goal)
+        heur_ms.append((time.perf_counter() - started) * 1000)
+        started = time.perf_counter()
+        try:
+            plan = table.plan(request)
+            cost_ratio.append(plan.cost_ms / max(1, plan.free_optimum_ms))
+        except NoPlan:
+            failed += 1
+        plan_ms.append((time.perf_counter() - started) * 1000)
+        started = time.perf_counter()
+        try:
+            route = ftw_astar(model, lane_times, table.windows(request), table.query(request))
+            arrival: int | None = route.arrival_ms
+            route_exp.append(route.expansions)
+        except NoPlan:
+            arrival = None
+        route_ms.append((time.perf_counter() - started) * 1000)
+        started = time.perf_counter()
+        baseline, expansions = space_time_astar(table, lane_times, request)
+        base_ms.append((time.perf_counter() - started) * 1000)
+        base_exp.append(expansions)
+        capped += expansions > BASELINE_MAX_EXPANSIONS
+        if arrival is None or baseline is None:
+            same += arrival is None and baseline is None
+        else:
+            same += arrival <= baseline <= arrival + BASELINE_WAIT_MS
+    return {
+        "probes": len(requests),
+        "plan_failed": failed,
+        "plan_ms": _quantiles(plan_ms),
+        "route_ms": _quantiles(route_ms),
+        "baseline_ms": _quantiles(base_ms),
+        "heuristic_ms": _quantiles(heur_ms),
+        "speedup_p50": round(statistics.median(base_ms) / statistics.median(route_ms), 1),
+        "speedup_total": round(sum(base_ms) / sum(route_ms), 1),
+        "route_expansions_p50": statistics.median(route_exp) if route_exp else None,
+        "baseline_expansions_p50": statistics.median(base_exp),
+        "baseline_capped": capped,
+        "same_arrival": same,
+        "cost_over_free_optimum_mean": round(statistics.fmean(cost_ratio), 3)
+        if cost_ratio
+        else None,
+    }
+
+
+def default_runs(layout: Layout) -> dict[str, Any]:
+    """The 10 / 50 / 100-agent runs on ``layout``."""
+    graph = ResourceGraph.from_layout(layout)
+    model = MotionModel(graph)
+    nodes = sorted(layout.nodes)
+    runs: dict[str, Any] = {}
+    for size in SIZES:
+        rng = random.Random(SEED * 1000 + size)
+        table = ReservationTable(graph, model=model)
+        picks = rng.sample(nodes, 2 * size)
+        reserved = reserve_agents(table, list(zip(picks[:size], picks[size:], strict=True)), rng)
+        runs[str(size)] = reserved | measure(table, probe_requests(table, nodes, PROBES, rng))
+        print(f"default, {size} agents: {_line(runs[str(size)])}", flush=True)
+    return runs
+
+
+def movingai_pairs(layout: Layout, scen: Path) -> list[tuple[str, str]]:
+    """The scenario's (start, goal) pairs whose cells are nodes of the imported layout."""
+    pairs = []
+    for line in scen.read_text().splitlines()[1:]:
+        fields = line.split("\t")
+        start, goal = f"c{fields[4]}_r{fields[5]}", f"c{fields[6]}_r{fields[7]}"
+        if start in layout.nodes and goal in layout.nodes and start != goal:
+            pairs.append((start, goal))
+    return pairs
+
+
+def movingai_run() -> dict[str, Any]:
+    """100 agents of the MovingAI scenario, then probes from its next pairs."""
+    if not MOVINGAI_MAP.is_file():
+        return {"skipped": f"{MOVINGAI_MAP} not found"}
+    started = time.perf_counter()
+    layout = import_movingai(MOVINGAI_MAP)
+    graph = ResourceGraph.from_layout(layout)
+    table = ReservationTable(graph)
+    setup_s = time.perf_counter() - started
+    pairs = movingai_pairs(layout, MOVINGAI_MAP.with_name(f"{MOVINGAI_MAP.stem}-random-1.scen"))
+    rng = random.Random(SEED)
+    used: set[str] = set()
+    agents = []
+    for start, goal in pairs:
+        if start not in used and goal not in used:
+            used |= {start, goal}
+            agents.append((start, goal))
+        if len(agents) == MOVINGAI_AGENTS:
+            break
+    reserved = reserve_agents(table, agents, rng)
+    probes = []
+    for start, goal in pairs[len(agents) :]:
+        start_ms = 100 * rng.randrange(START_WINDOW_MS // 100)
+        if start not in used and table.timelines.is_free(start, start_ms, start_ms):
+            probes.append(PlanRequest("probe", start, goal, start_ms))
+        if len(probes) == MOVINGAI_PROBES:
+            break
+    result = {
+        "map": MOVINGAI_MAP.name,
+        "nodes": len(layout.nodes),
+        "lanes": len(layout.lanes),
+        "setup_s": round(setup_s, 1),
+        **reserved,
+        **measure(table, probes),
+    }
+    print(f"{MOVINGAI_MAP.stem}, {MOVINGAI_AGENTS} agents: {_line(result)}", flush=True)
+    return result
+
+
+def _line(run: dict[str, Any]) -> str:
+    return (
+        f"plan p50 {run['plan_ms']['p50']} ms, p95 {run['plan_ms']['p95']} ms, "
+        f"max {run['plan_ms']['max']} ms; route search {run['route_ms']['p50']} ms vs "
+        f"space-time A* {run['baseline_ms']['p50']} ms (x{run['speedup_p50']})"
+    )
+
+
+def main() -> dict[str, Any]:
+    """Run every case, write ``benchmarks/results/planner_speed.json``, return the figures."""
+    started = time.perf_counter()
+    before = calibrate()
+    runs = default_runs(load_layout("default"))
+    large = movingai_run()
+    plans = ", ".join(f"{n}: {r['plan_ms']['p50']}" for n, r in runs.items())
+    speedups = ", ".join(f"{n}: x{r['speedup_p50']}" for n, r in runs.items())
+    summary = f"plan p50 ms {plans}; route search vs space-time A* {speedups}"
+    if "skipped" not in large:
+        summary += f"; {large['map']} 100 agents p50 {large['plan_ms']['p50']} ms"
+    result = {
+        "summary": summary,
+        "seed": SEED,
+        "default": runs,
+        "movingai": large,
+        "baseline": {
+            "algorithm": "space-time A* on (node, t)",
+            "wait_ms": BASELINE_WAIT_MS,
+            "max_expansions": BASELINE_MAX_EXPANSIONS,
+            "lane_speed_factor": ROUTE_SPEED,
+        },
+        "calibration": before,
+        "total_s": round(time.perf_counter() - started, 1),
+    }
+    write_result(NAME, result)
+    print(summary)
+    return result
+
+
+if __name__ == "__main__":
+    main()

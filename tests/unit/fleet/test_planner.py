@@ -1,0 +1,779 @@
+"""The reservation table and its planner: optimality, safety, kinematics, repair, simulation."""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import itertools
+import random
+from collections import defaultdict
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
+
+from services.common.kinematics import timed_plan
+from services.common.layout import Lane, Layout, Node, NodeKind, Rack, load_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.resources import ResourceGraph, is_lane, lane_id
+from services.fleet.planner import (
+    MotionModel,
+    NoPlan,
+    PlannerConfig,
+    PlanRequest,
+    ReservationConflict,
+    ReservationTable,
+    ftw_astar,
+    retime,
+    to_timed_plan,
+)
+from services.fleet.timeline import Kind
+from services.sim.robots import validate_plan
+from services.sim.scenario import RobotSpec, Scenario
+from services.sim.world import World
+from tests.unit.fleet.checker import block_entries, overlaps, shape_problems
+from tests.unit.sim.corridor import corridor
+
+LIFT_MS = 3000
+FAR = 10**9
+
+
+def grid(
+    width: int,
+    height: int,
+    holes: frozenset[str] = frozenset(),
+    racks: dict[str, str] | None = None,
+) -> Layout:
+    """A ``width`` x ``height`` grid of 1 m cells named ``g{x}_{y}`` without ``holes``;
+    ``racks`` maps rack ids to the (storage) nodes they stand on."""
+    racks = racks or {}
+    nodes = {}
+    for x, y in itertools.product(range(width), range(height)):
+        name = f"g{x}_{y}"
+        if name not in holes:
+            kind = NodeKind.STORAGE if name in racks.values() else NodeKind.ROAD
+            nodes[name] = Node(name, float(x), float(y), kind)
+    lanes = []
+    for x, y in itertools.product(range(width), range(height)):
+        for nx, ny in ((x + 1, y), (x, y + 1)):
+            a, b = f"g{x}_{y}", f"g{nx}_{ny}"
+            if a in nodes and b in nodes:
+                lanes.append(Lane(a, b))
+    return Layout(
+        name="grid",
+        nodes=nodes,
+        lanes=tuple(lanes),
+        racks={rid: Rack(rid, node, ("SKU",)) for rid, node in racks.items()},
+        stations={},
+        chargers=(),
+        entries=(),
+        human_nodes=(),
+        human_edges=(),
+        human_goals=(),
+    )
+
+
+def connected(layout: Layout) -> bool:
+    nodes = list(layout.nodes)
+    seen, todo = {nodes[0]}, [nodes[0]]
+    while todo:
+        for nb in layout.neighbors(todo.pop()):
+            if nb not in seen:
+                seen.add(nb)
+                todo.append(nb)
+    return len(seen) == len(nodes)
+
+
+def random_grid(rng: random.Random) -> Layout:
+    while True:
+        width, height = rng.choice([(3, 3), (3, 4), (4, 4), (5, 3)])
+        cells = [f"g{x}_{y}" for x in range(width) for y in range(height)]
+        layout = grid(width, height, frozenset(rng.sample(cells, rng.randint(0, 2))))
+        if connected(layout):
+            return layout
+
+
+def step_tuples(plan):
+    return [(s.resource, s.enter_ms, s.exit_ms, s.action) for s in plan.steps]
+
+
+# ------------------------------------------------------------------ brute force (independent)
+
+
+def busy_spans(table: ReservationTable, owner: str, blocks) -> dict[str, list[tuple[int, int]]]:
+    """What the robot ``owner`` must keep out of, straight from the other plans' steps and the
+    conflict relation (not from the timelines)."""
+    margin = table.config.margin_ms
+    busy: dict[str, list[tuple[int, int]]] = defaultdict(list)
+    for other, plan in table.plans.items():
+        if other == owner:
+            continue
+        for step in plan.steps:
+            span = (step.enter_ms, step.exit_ms + margin)
+            for resource in (step.resource, *table.graph.conflicts[step.resource]):
+                busy[resource].append(span)
+    for resource, start, end in blocks:
+        busy[resource].append((start, end))
+    return busy
+
+
+def _free(busy, resource: str, start: int, end: int) -> bool:
+    return all(not (start < e and s < end) for s, e in busy.get(resource, ()))
+
+
+def brute_force_route(model, lane_times, busy, start, goal, start_ms, dwell, margin, horizon):
+    """Earliest arrival over the time-expanded graph: wait one quantum on a node, or drive a
+    lane in its fixed time (Dijkstra on (node, t))."""
+    q = model.quantum_ms
+    if not _free(busy, start, start_ms, start_ms + margin):
+        return None
+    heap, seen = [(start_ms, start)], set()
+    while heap:
+        t, node = heapq.heappop(heap)
+        if (node, t) in seen or t > horizon:
+            continue
+        seen.add((node, t))
+        if node == goal and _free(busy, node, t, t + dwell + margin):
+            return t
+        if _free(busy, node, t, t + q + margin):
+            heapq.heappush(heap, (t + q, node))
+        for nxt, lane in model.neighbors[node]:
+            d = lane_times.options[lane][0][0]
+            if _free(busy, lane, t, t + d + margin) and _free(busy, nxt, t + d, t + d + margin):
+                heapq.heappush(heap, (t + d, nxt))
+    return None
+
+
+def brute_force_timing(model, busy, nodes, lanes, start_ms, dwell, margin, horizon):
+    """Earliest arrival along a fixed node sequence over (position, speed level, exact, t):
+    standing robots wait one quantum, moving ones take any allowed lane transition (the
+    slow-zone crawling level only exists where there are slow zones: none here)."""
+    q = model.quantum_ms
+    if not _free(busy, nodes[0], start_ms, start_ms + margin):
+        return None
+    last = len(nodes) - 1
+    heap, seen = [(start_ms, 0, 0, True)], set()
+    while heap:
+        state = heapq.heappop(heap)
+        t, i, level, exact = state
+        if state in seen or t > horizon:
+            continue
+        seen.add(state)
+        if i == last and level == 0 and _free(busy, nodes[i], t, t + dwell + margin):
+            return t
+        if level == 0 and _free(busy, nodes[i], t, t + q + margin):
+            heapq.heappush(heap, (t + q, i, 0, True))
+        if i == last:
+            continue
+        for level2, d, _fast, needs_exact, exact2 in model.moves[lanes[i]][level]:
+            if (needs_exact and not exact) or level2 == model.crawl_level:
+                continue
+            if _free(busy, lanes[i], t, t + d + margin) and _free(
+                busy, nodes[i + 1], t + d, t + d + margin
+            ):
+                heapq.heappush(heap, (t + d, i + 1, level2, exact2 or level2 == 0))
+    return None
+
+
+def random_instance(seed: int):
+    """A small grid with a few robots reserved and a block, all on a 100 ms time grid."""
+    rng = random.Random(seed)
+    layout = random_grid(rng)
+    config = PlannerConfig(
+        margin_ms=200, time_quantum_ms=100, slack_tolerance_ms=0, default_goal_hold_ms=2000
+    )
+    table = ReservationTable(ResourceGraph.from_layout(layout), config)
+    nodes = sorted(layout.nodes)
+    for k in range(rng.randint(1, 4)):
+        start, goal = rng.sample(nodes, 2)
+        with contextlib.suppress(NoPlan):
+            table.plan_and_reserve(
+                f"r{k}",
+                start,
+                goal,
+                100 * rng.randint(0, 50),
+                goal_hold_ms=100 * rng.randint(0, 80),
+                repair=False,
+            )
+    blocks = []
+    for _ in range(rng.randint(0, 2)):
+        resource = rng.choice(sorted(table.graph.lengths))
+        start = 100 * rng.randint(0, 80)
+        blocks.append((resource, start, start + 100 * rng.randint(1, 40)))
+        table.block("human:h", *blocks[-1])
+    start, goal = rng.sample(nodes, 2)
+    request = PlanRequest("probe", start, goal, 100 * rng.randint(0, 60), goal_hold_ms=1000)
+    return table, blocks, request
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 10**6), st.sampled_from([1.0, 0.55, None]))
+def test_ftw_astar_finds_the_space_time_optimum(seed, speed_factor):
+    table, blocks, request = random_instance(seed)
+    model, query = table.model, table.query(request)
+    lane_times = model.lane_times(speed_factor)
+    busy = busy_spans(table, request.owner, blocks)
+    horizon = max((e for spans in busy.values() for _, e in spans), default=0) + 60_000
+    expected = brute_force_route(
+        model,
+        lane_times,
+        busy,
+        request.start,
+        request.goal,
+        request.start_ms,
+        query.goal_dwell_ms,
+        table.config.margin_ms,
+        horizon,
+    )
+    try:
+        found = ftw_astar(model, lane_times, table.windows(request), query).arrival_ms
+    except NoPlan:
+        found = None
+    assert found == expected
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 10**6))
+def test_retime_finds_the_kinematic_optimum_along_the_route(seed):
+    table, blocks, request = random_instance(seed)
+    model, query, source = table.model, table.query(request), table.windows(request)
+    try:
+        route = ftw_astar(model, model.lane_times(1.0), source, query)
+    except NoPlan:
+        return
+    busy = busy_spans(table, request.owner, blocks)
+    horizon = max((e for spans in busy.values() for _, e in spans), default=0) + 60_000
+    expected = brute_force_timing(
+        model,
+        busy,
+        route.nodes,
+        route.lanes,
+        request.start_ms,
+        query.goal_dwell_ms,
+        table.config.margin_ms,
+        horizon,
+    )
+    try:
+        found = retime(model, source, route.nodes, route.lanes, query).arrival_ms
+    except NoPlan:
+        found = None
+    assert found == expected
+
+
+# ------------------------------------------------------------------ kinematics and shape
+
+
+def test_a_free_run_is_the_rest_to_rest_trapezoid_of_kinematics():
+    layout = corridor()
+    table = ReservationTable(ResourceGraph.from_layout(layout))
+    path = [f"a{i}" for i in range(8)]
+    plan = table.plan(PlanRequest("r1", "a0", "a7", 500, goal_hold_ms=0))
+    reference = timed_plan(layout, path, 500, robot_id="r1", plan_id="x")
+    assert [s.resource for s in plan.steps] == [s.resource for s in reference.steps]
+    for mine, theirs in zip(plan.steps, reference.steps, strict=True):
+        assert 0 <= mine.enter_ms - theirs.enter_ms <= 7  # at most 1 ms of rounding per lane
+    assert plan.cost_ms == plan.free_optimum_ms
+    assert plan.steps[0].action == pb.STEP_ACTION_HOLD
+    assert plan.steps[-1].action == pb.STEP_ACTION_HOLD
+
+
+def planned_grid(seed: int, robots: int, config: PlannerConfig | None = None):
+    """Robots parked on distinct nodes of a random grid, then planned one by one to distinct
+    goals (held until far in the future), as a fleet would."""
+    rng = random.Random(seed)
+    layout = random_grid(rng)
+    while len(layout.nodes) < 2 * robots:
+        layout = random_grid(rng)
+    table = ReservationTable(ResourceGraph.from_layout(layout), config)
+    picks = rng.sample(sorted(layout.nodes), 2 * robots)
+    starts, goals = picks[:robots], picks[robots:]
+    ids = [f"r{i}" for i in range(robots)]
+    for rid, start in zip(ids, starts, strict=True):
+        table.park(rid, start, 0, FAR)
+    for rid, start, goal in zip(ids, starts, goals, strict=True):
+        with contextlib.suppress(NoPlan):
+            table.plan_and_reserve(
+                rid, start, goal, 100 * rng.randint(0, 20), goal_hold_ms=FAR, max_expansions=20_000
+            )
+    return layout, table, dict(zip(ids, starts, strict=True))
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10**6))
+def test_plans_are_connected_time_monotone_and_start_where_the_robot_is(seed):
+    _layout, table, starts = planned_grid(seed, 4)
+    for owner, plan in table.plans.items():
+        request = plan.request
+        assert shape_problems(plan.steps, table.graph, starts[owner], request.start_ms) == []
+        assert plan.steps[-1].resource == request.goal
+        validate_plan(to_timed_plan(plan, plan_id="p"), table.graph, starts[owner], None)
+        assert plan.arrival_ms - plan.start_ms >= plan.free_optimum_ms
+    assert overlaps({o: p.steps for o, p in table.plans.items()}, table.graph, 1000) == []
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10**6))
+def test_robots_wait_only_standing_on_nodes(seed):
+    _, table, _ = planned_grid(seed, 4)
+    for plan in table.plans.values():
+        for step in plan.steps:
+            if is_lane(step.resource):
+                durations = {m[1] for moves in table.model.moves[step.resource] for m in moves}
+                assert step.exit_ms - step.enter_ms in durations  # driven, never stretched
+            elif step.exit_ms > step.enter_ms:
+                assert step.action != pb.STEP_ACTION_MOVE  # a wait is a hold the robot sees
+
+
+# ------------------------------------------------------------------ reservations stay consistent
+
+
+ROBOTS = ["r1", "r2", "r3", "r4"]
+HUMANS = ["human:h1", "human:h2"]
+MACHINE_LAYOUT = grid(4, 3, frozenset({"g1_1"}))
+MACHINE_NODES = sorted(MACHINE_LAYOUT.nodes)
+MACHINE_GRAPH = ResourceGraph.from_layout(MACHINE_LAYOUT)
+MACHINE_MODEL = MotionModel(MACHINE_GRAPH)
+
+
+class TableMachine(RuleBasedStateMachine):
+    """Random reservations, removals, replans, parks, holds and blocks, then invariants."""
+
+    @initialize()
+    def start(self):
+        config = PlannerConfig(margin_ms=300, default_goal_hold_ms=4000, max_expansions=5000)
+        self.table = ReservationTable(MACHINE_GRAPH, config, MACHINE_MODEL)
+        self.blocks: dict[str, list[tuple[str, int, int]]] = defaultdict(list)
+        self.blocks_seen: dict[str, list[tuple[str, int, int]]] = {}
+
+    def _note_new_plans(self, before):
+        for owner, plan in self.table.plans.items():
+            if before.get(owner) is not plan:
+                self.blocks_seen[owner] = [b for spans in self.blocks.values() for b in spans]
+
+    @rule(
+        owner=st.sampled_from(ROBOTS),
+        start=st.sampled_from(MACHINE_NODES),
+        goal=st.sampled_from(MACHINE_NODES),
+        start_ms=st.integers(0, 40).map(lambda k: 250 * k),
+        repair=st.booleans(),
+    )
+    def plan(self, owner, start, goal, start_ms, repair):
+        before = dict(self.table.plans)
+        try:
+            self.table.plan_and_reserve(owner, start, goal, start_ms, repair=repair)
+        except NoPlan:
+            assert self.table.plans.get(owner) is before.get(owner)  # the old one is kept
+        self._note_new_plans(before)
+
+    @rule(owner=st.sampled_from(ROBOTS), start_ms=st.integers(0, 40).map(lambda k: 250 * k))
+    def replan(self, owner, start_ms):
+        if owner not in self.table.plans:
+            return
+        before = dict(self.table.plans)
+        try:
+            self.table.replan(owner, start_ms=start_ms)
+        except NoPlan:
+            assert self.table.plans[owner] is before[owner]
+        self._note_new_plans(before)
+
+    @rule(owner=st.sampled_from(ROBOTS))
+    def release(self, owner):
+        self.table.release(owner)
+        assert owner not in self.table.plans
+        assert self.table.timelines.entries(owner) == []
+
+    @rule(
+        owner=st.sampled_from(ROBOTS),
+        node=st.sampled_from(MACHINE_NODES),
+        start_ms=st.integers(0, 20).map(lambda k: 500 * k),
+        length=st.integers(1, 20).map(lambda k: 500 * k),
+    )
+    def park(self, owner, node, start_ms, length):
+        before = dict(self.table.plans)
+        try:
+            self.table.park(owner, node, start_ms, start_ms + length)
+        except ReservationConflict:
+            assert self.table.plans.get(owner) is before.get(owner)
+        self._note_new_plans(before)
+
+    @rule(owner=st.sampled_from(ROBOTS), extra=st.integers(1, 20).map(lambda k: 500 * k))
+    def hold_longer(self, owner, extra):
+        if owner not in self.table.plans:
+            return
+        before = dict(self.table.plans)
+        try:
+            self.table.hold_until(owner, self.table.plans[owner].end_ms + extra)
+        except ReservationConflict:
+            assert self.table.plans[owner] is before[owner]
+        self._note_new_plans(before)
+
+    @rule(
+        human=st.sampled_from(HUMANS),
+        resource=st.sampled_from(sorted(MACHINE_GRAPH.lengths)),
+        start_ms=st.integers(0, 20).map(lambda k: 500 * k),
+        length=st.integers(1, 10).map(lambda k: 500 * k),
+    )
+    def block(self, human, resource, start_ms, length):
+        self.table.block(human, resource, start_ms, start_ms + length)
+        self.blocks[human].append((resource, start_ms, start_ms + length))
+
+    @rule(human=st.sampled_from(HUMANS))
+    def clear(self, human):
+        self.table.release(human)
+        self.blocks.pop(human, None)
+
+    @invariant()
+    def no_two_robots_in_conflicting_resources_at_once(self):
+        if not hasattr(self, "table"):
+            return
+        plans = {o: p.steps for o, p in self.table.plans.items()}
+        assert overlaps(plans, MACHINE_GRAPH, self.table.config.margin_ms) == []
+
+    @invariant()
+    def plans_never_enter_blocks_known_when_planned(self):
+        if not hasattr(self, "table"):
+            return
+        margin = self.table.config.margin_ms
+        for owner, plan in self.table.plans.items():
+            assert block_entries(plan.steps, self.blocks_seen.get(owner, []), margin) == []
+
+    @invariant()
+    def timelines_hold_exactly_the_plans_and_blocks(self):
+        if not hasattr(self, "table"):
+            return
+        store, margin = self.table.timelines, self.table.config.margin_ms
+        assert store.owners() <= set(self.table.plans) | set(self.blocks)
+        for owner, plan in self.table.plans.items():
+            expected = []
+            for step in plan.steps:
+                span = (step.enter_ms, step.exit_ms + margin)
+                expected.append((step.resource, Kind.PHYSICAL, span))
+                expected += [
+                    (c, Kind.CONFLICTING, span) for c in MACHINE_GRAPH.conflicts[step.resource]
+                ]
+            found = [
+                (e.resource, e.kind, (e.interval.start, e.interval.end))
+                for e in store.entries(owner)
+            ]
+            assert sorted(found) == sorted(expected)
+        for human, spans in self.blocks.items():
+            found = [(e.resource, e.interval.start, e.interval.end) for e in store.entries(human)]
+            assert sorted(found) == sorted(spans)
+
+
+TestTableMachine = TableMachine.TestCase
+TestTableMachine.settings = settings(
+    max_examples=100,
+    stateful_step_count=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+
+
+# ------------------------------------------------------------------ goals, blocks, options
+
+
+def corridor_table(**config) -> ReservationTable:
+    return ReservationTable(ResourceGraph.from_layout(corridor()), PlannerConfig(**config))
+
+
+def test_blocks_are_never_entered():
+    table = corridor_table()
+    table.block("human:h1", "a4", 0, 20_000)
+    table.block("human:h1", "a3|a4", 0, 20_000)
+    plan = table.plan_and_reserve("r1", "a0", "a8", 0, repair=False)
+    blocked = [("a4", 0, 20_000), ("a3|a4", 0, 20_000)]
+    assert block_entries(plan.steps, blocked, table.config.margin_ms) == []
+    assert min(s.enter_ms for s in plan.steps if s.resource == "a3|a4") >= 20_000
+    # The wait happens standing on a node before the block, never on a lane.
+    waits = [s for s in plan.steps if s.exit_ms - s.enter_ms > 3000]
+    assert waits and all(not is_lane(s.resource) for s in waits)
+    into_block = PlanRequest("r2", "a6", "a4", 5000, goal_hold_ms=1000)
+    assert table.plan(into_block).arrival_ms >= 20_000
+    table.release("human:h1")
+    after = table.plan(into_block)
+    assert after.cost_ms == after.free_optimum_ms  # the block is gone with its owner
+
+
+def test_a_robot_cannot_plan_into_its_own_start_block_but_ignores_its_own_region():
+    table = corridor_table()
+    table.block("robot:r1", "a0", 0, 50_000)  # r1's own safety region
+    with pytest.raises(NoPlan, match="not free"):
+        table.plan(PlanRequest("r1", "a0", "a3", 1000))
+    plan = table.plan(PlanRequest("r1", "a0", "a3", 1000, ignore_owners=frozenset({"robot:r1"})))
+    assert plan.cost_ms == plan.free_optimum_ms
+
+
+def test_the_goal_needs_a_window_long_enough_for_the_hold():
+    table = corridor_table(margin_ms=500)
+    table.park("r1", "a5", 6000, 20_000)
+    early = table.plan(PlanRequest("r3", "a3", "a5", 0, goal_hold_ms=1000))
+    assert early.cost_ms == early.free_optimum_ms == 4000  # 2 m: fits in before r1
+    late = table.plan(PlanRequest("r2", "a0", "a5", 0, goal_hold_ms=2000))
+    # Free, it would arrive at ~6.3 s: too late to hold a5 before r1 parks there.
+    assert late.free_optimum_ms < 6500 and late.arrival_ms >= 20_000 + 500
+
+
+def test_a_parked_goal_is_held_for_a_while_not_forever():
+    table = corridor_table(margin_ms=500, default_goal_hold_ms=8000)
+    first = table.plan_and_reserve("r1", "b3", "a3", 0, repair=False)
+    assert first.end_ms == first.arrival_ms + 8000
+    longer = table.hold_until("r1", first.end_ms + 5000)
+    assert longer.end_ms == first.end_ms + 5000 and longer.request.goal_hold_ms == 13_000
+    through = table.plan_and_reserve("r2", "a0", "a8", 0, repair=False)
+    passing = [s for s in through.steps if s.resource == "a3"]
+    assert passing and passing[0].enter_ms >= longer.end_ms + 500
+    with pytest.raises(ReservationConflict):
+        table.hold_until("r1", FAR)  # r2 drives through a3 later
+    assert table.plans["r1"] is longer
+
+
+def test_park_replaces_the_reservation_and_keeps_it_when_the_node_is_taken():
+    table = corridor_table()
+    table.park("r1", "a2", 0, 10_000)
+    table.park("r2", "a4", 0, 10_000)
+    with pytest.raises(ReservationConflict):
+        table.park("r2", "a2", 0, 5000)
+    assert table.plans["r2"].steps[0].resource == "a4"
+    moved = table.park("r2", "a6", 0, 5000)
+    assert table.plans["r2"] is moved
+
+
+def test_avoided_resources_are_not_used_and_budgets_are_kept():
+    layout = grid(4, 3)
+    table = ReservationTable(ResourceGraph.from_layout(layout))
+    direct = table.plan(PlanRequest("r1", "g0_1", "g3_1", 0))
+    plan = table.plan(PlanRequest("r1", "g0_1", "g3_1", 0, avoid=frozenset({"g1_1", "g2_1"})))
+    assert not {"g1_1", "g2_1"} & set(plan.nodes)
+    assert plan.cost_ms > direct.cost_ms
+    with pytest.raises(NoPlan, match="no route"):
+        table.plan(PlanRequest("r1", "g0_1", "g3_1", 0, avoid=frozenset({"g1_0", "g1_1", "g1_2"})))
+    table.block("human:h", "g0_0|g0_1", 0, 30_000)
+    table.block("human:h", "g0_1|g1_1", 0, 30_000)
+    table.block("human:h", "g0_1|g0_2", 0, 30_000)
+    with pytest.raises(NoPlan, match="budget"):
+        table.plan(PlanRequest("r1", "g0_1", "g3_1", 0, max_expansions=1))
+
+
+def test_a_loaded_robot_keeps_off_rack_nodes_an_unloaded_one_drives_under():
+    layout = grid(4, 3, racks={"R1": "g1_1", "R2": "g2_1"})
+    table = ReservationTable(ResourceGraph.from_layout(layout))
+    racks = frozenset({"g1_1", "g2_1"})
+    free = table.plan(PlanRequest("r1", "g0_1", "g3_1", 0))
+    assert "g1_1" in free.nodes
+    loaded = table.plan(PlanRequest("r1", "g0_1", "g3_1", 0, carrying=True, loaded_forbidden=racks))
+    assert not racks & set(loaded.nodes)
+    start_on_rack = table.plan(
+        PlanRequest(
+            "r1",
+            "g1_1",
+            "g3_2",
+            0,
+            start_action=pb.STEP_ACTION_LIFT,
+            carrying=True,
+            loaded_forbidden=racks,
+        )
+    )
+    assert start_on_rack.steps[0].action == pb.STEP_ACTION_LIFT
+    assert start_on_rack.steps[0].exit_ms >= LIFT_MS
+    assert "g2_1" not in start_on_rack.nodes
+
+
+def test_a_slow_zone_makes_the_robot_crawl_through_it_only_while_it_lasts():
+    table = corridor_table()
+    zone = ["a3|a4", "a4", "a4|a5"]
+    fast = table.plan(PlanRequest("r1", "a0", "a8", 0))
+    for resource in zone:
+        table.slow_zone("human:h1", resource, 0, 60_000)
+    slow = table.plan(PlanRequest("r1", "a0", "a8", 0))
+    lane_ms = {s.resource: s.exit_ms - s.enter_ms for s in slow.steps}
+    assert lane_ms["a3|a4"] >= 2000 and lane_ms["a4|a5"] >= 2000  # at most 0.5 m/s
+    assert slow.arrival_ms > fast.arrival_ms
+    assert slow.free_optimum_ms == fast.free_optimum_ms
+    later = table.plan(PlanRequest("r1", "a0", "a8", 70_000))
+    assert later.cost_ms == fast.cost_ms
+    table.release("human:h1")
+    per_request = table.plan(
+        PlanRequest("r1", "a0", "a8", 0, slow={r: ((0, 60_000),) for r in zone})
+    )
+    assert step_tuples(per_request) == step_tuples(slow)
+
+
+def test_a_plan_can_start_on_the_lane_the_robot_is_driving_along():
+    table = corridor_table()
+    plan = table.plan(PlanRequest("r1", "a0|a1", "a4", 1000, heading_to="a1"))
+    assert plan.steps[0].resource == "a0|a1" and plan.steps[1].resource == "a1"
+    assert shape_problems(plan.steps, table.graph, "a0|a1", 1000, heading_to="a1") == []
+    with pytest.raises(ValueError, match="not an end"):
+        table.plan(PlanRequest("r1", "a0|a1", "a4", 1000, heading_to="a5"))
+
+
+def test_to_timed_plan_copies_steps_and_ids():
+    table = corridor_table()
+    plan = table.plan(PlanRequest("r1", "a0", "a2", 0, goal_action=pb.STEP_ACTION_LIFT))
+    message = to_timed_plan(plan, plan_id="p1", job_id="o-1", created_ms=5)
+    assert (message.plan_id, message.robot_id, message.job_id) == ("p1", "r1", "o-1")
+    assert message.created_ms == 5
+    assert [(s.resource, s.enter_ms, s.exit_ms, s.action) for s in message.steps] == step_tuples(
+        plan
+    )
+    assert message.steps[-1].action == pb.STEP_ACTION_LIFT
+    assert message.steps[-1].exit_ms - message.steps[-1].enter_ms == LIFT_MS + 10_000
+
+
+# ------------------------------------------------------------------ the warehouse extension
+
+
+def blocking_parker(table: ReservationTable) -> None:
+    """r1 comes out of the side lane b3 at 2 s to park on a3 for a minute, right across the
+    corridor a0..a9 (no way round)."""
+    table.plan_and_reserve("r1", "b3", "a3", 2000, goal_hold_ms=60_000, repair=False)
+
+
+def test_repair_replans_the_robot_in_the_way_when_the_total_drops():
+    table = corridor_table(margin_ms=500)
+    blocking_parker(table)
+    parker_before = table.plans["r1"]
+    plain = table.plan(PlanRequest("r2", "a0", "a9", 0))
+    assert plain.cost_ms > 60_000  # waits for the parked robot
+    plan = table.plan_and_reserve("r2", "a0", "a9", 0)
+    assert plan.cost_ms == plan.free_optimum_ms  # straight through
+    parker = table.plans["r1"]
+    assert parker is not parker_before and parker.arrival_ms > parker_before.arrival_ms
+    assert plan.arrival_ms + parker.arrival_ms < plain.arrival_ms + parker_before.arrival_ms
+    plans = {o: p.steps for o, p in table.plans.items()}
+    assert overlaps(plans, table.graph, 500) == []
+
+
+def test_repair_never_moves_protected_or_moving_robots():
+    table = corridor_table(margin_ms=500)
+    blocking_parker(table)
+    parker = table.plans["r1"]
+    plan = table.plan_and_reserve("r2", "a0", "a9", 0, protected={"r1"})
+    assert table.plans["r1"] is parker and plan.cost_ms > 60_000
+    table.release("r2")
+    departure = parker.steps[1].enter_ms
+    plan = table.plan_and_reserve("r2", "a0", "a9", 0, now_ms=departure)
+    assert table.plans["r1"] is parker  # already under way at now_ms
+
+
+def test_repair_rolls_back_when_nobody_gains():
+    table = corridor_table(margin_ms=500)
+    table.plan_and_reserve("r1", "a0", "a9", 1000, repair=False)
+    before = dict(table.plans)
+    # r2 must let r1 pass a3 first; if r1 went after r2 it would wait for r2's goal hold.
+    plain = table.plan(PlanRequest("r2", "b3", "a8", 0))
+    assert plain.cost_ms > 1.5 * plain.free_optimum_ms
+    plan = table.plan_and_reserve("r2", "b3", "a8", 0)
+    assert table.plans["r1"] is before["r1"]
+    assert step_tuples(plan) == step_tuples(plain)
+    assert overlaps({o: p.steps for o, p in table.plans.items()}, table.graph, 500) == []
+
+
+def test_a_failed_request_restores_the_previous_reservation():
+    table = corridor_table()
+    table.park("r2", "a5", 0, FAR)
+    parked = table.park("r1", "a0", 0, FAR)
+    with pytest.raises(NoPlan, match="not reachable"):
+        table.plan_and_reserve("r1", "a0", "h0", 0)  # the human walkway
+    assert table.plans["r1"] is parked
+    assert table.timelines.entries("r1")
+
+
+# ------------------------------------------------------------------ driven by the simulator
+
+
+def run_world(layout: Layout, table: ReservationTable, starts: dict[str, str]) -> tuple[World, int]:
+    """Send every plan to a simulated world and run it until the robots are done (but for
+    those waiting for a robot parked for good); returns the world and the worst lateness."""
+    scenario = Scenario(
+        "fleet-test", 1, layout.name, 600, tuple(RobotSpec(r, n) for r, n in starts.items())
+    )
+    world = World(layout, scenario)
+    for owner, plan in table.plans.items():
+        message = to_timed_plan(plan, plan_id=f"{owner}-1")
+        validate_plan(message, world.graph, starts[owner], None)
+        assert world.apply_plan(message)
+    end = max((p.arrival_ms for p in table.plans.values() if p.arrival_ms < FAR), default=0)
+    late = 0
+    while world.t_ms < min(end + 5000, 120_000):
+        world.step()
+        late = max(late, *(r.delay_ms for r in world.robots.values() if r.has_plan))
+    return world, late
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 10**6), st.integers(3, 6))
+def test_simulated_robots_follow_the_plans_without_collisions(seed, robots):
+    layout, table, starts = planned_grid(seed, robots)
+    world, late = run_world(layout, table, starts)
+    assert world.counters.collisions == 0
+    assert late < table.config.margin_ms
+    assert world.counters.plans_rejected == 0
+    for owner, plan in table.plans.items():
+        if plan.arrival_ms < FAR:  # not waiting for a robot parked for good
+            assert world.robots[owner].resource == plan.steps[-1].resource
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_fleet_on_the_default_layout_runs_without_collisions_and_stays_on_time(seed):
+    layout = load_layout("default")
+    table = ReservationTable(ResourceGraph.from_layout(layout))
+    rng = random.Random(seed)
+    picks = rng.sample(sorted(layout.nodes), 50)
+    starts = {f"r{i:02d}": node for i, node in enumerate(picks[:25])}
+    for rid, node in starts.items():
+        table.park(rid, node, 0, FAR)
+    for (rid, node), goal in zip(starts.items(), picks[25:], strict=True):
+        table.plan_and_reserve(rid, node, goal, 0, goal_hold_ms=FAR)
+    world, late = run_world(layout, table, starts)
+    assert world.counters.collisions == 0
+    assert late < table.config.margin_ms  # lateness stays inside the clearance margin
+    done = [o for o, p in table.plans.items() if p.arrival_ms < FAR]
+    assert len(done) >= 20
+    assert all(world.robots[o].resource == table.plans[o].request.goal for o in done)
+
+
+def test_a_loaded_robot_lifts_carries_round_racks_and_sets_down():
+    layout = grid(4, 3, racks={"R1": "g0_1", "R2": "g2_1"})
+    graph = ResourceGraph.from_layout(layout)
+    table = ReservationTable(graph)
+    table.park("r2", "g3_0", 0, FAR)
+    table.plan_and_reserve(
+        "r1",
+        "g0_1",
+        "g3_1",
+        0,
+        start_action=pb.STEP_ACTION_LIFT,
+        goal_action=pb.STEP_ACTION_SET_DOWN,
+        goal_hold_ms=FAR,
+        carrying=True,
+        loaded_forbidden={"g2_1"},
+    )
+    table.plan_and_reserve("r2", "g3_0", "g1_2", 0, goal_hold_ms=FAR)
+    world, _ = run_world(layout, table, {"r1": "g0_1", "r2": "g3_0"})
+    assert world.rack_at.get("g3_1") == "R1"
+    assert world.counters.rack_violations == 0 and world.counters.collisions == 0
+
+
+def test_a_robot_stopped_mid_lane_is_replanned_from_the_lane():
+    layout = corridor()
+    graph = ResourceGraph.from_layout(layout)
+    table = ReservationTable(graph)
+    world = World(layout, Scenario("mid-lane", 1, "corridor", 60, (RobotSpec("r1", "a0"),)))
+    first = table.plan_and_reserve("r1", "a0", "a7", 0, goal_hold_ms=FAR)
+    world.apply_plan(to_timed_plan(first, plan_id="p1"))
+    while world.t_ms < 1500:
+        world.step()
+    world.stop_all_robots()
+    while world.t_ms < 3000:
+        world.step()
+    robot = world.robots["r1"]
+    assert robot.resource == lane_id("a0", "a1")
+    again = table.replan("r1", start=robot.resource, heading_to="a1", start_ms=world.t_ms)
+    assert again.request.goal == "a7"
+    assert world.apply_plan(to_timed_plan(again, plan_id="p2"))
+    while world.t_ms < again.arrival_ms + 1000:
+        world.step()
+    assert robot.resource == "a7"

@@ -1,0 +1,154 @@
+"""Owner-tagged timelines: intervals, margins, windows, removal by owner."""
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.fleet.timeline import (
+    FOREVER,
+    Interval,
+    Kind,
+    ResourceTimelines,
+    Timeline,
+    usable_windows,
+)
+
+CONFLICTS = {"a": {"a|b"}, "b": {"a|b", "b|c"}, "c": {"b|c"}, "a|b": {"a", "b", "b|c"}}
+CONFLICTS["b|c"] = {"b", "c", "a|b"}
+
+
+def test_timeline_keeps_intervals_sorted_and_finds_overlaps():
+    line = Timeline()
+    for iv in (Interval(50, 60, "x"), Interval(0, 100, "y"), Interval(10, 20, "z")):
+        line.add(iv)
+    assert [iv.owner for iv in line] == ["y", "z", "x"]
+    assert [iv.owner for iv in line.overlapping(55, 56)] == ["y", "x"]
+    assert [iv.owner for iv in line.overlapping(20, 50)] == ["y"]  # half-open: no z, no x
+    assert list(line.overlapping(100, 200)) == []
+    line.remove(Interval(0, 100, "y"))
+    assert [iv.owner for iv in line.overlapping(55, 56)] == ["x"]
+    with pytest.raises(KeyError):
+        line.remove(Interval(0, 100, "y"))
+
+
+def test_meeting_intervals_leave_no_window_and_the_margin_shortens_gaps():
+    # [0, 1000) and [1000, 2000) meet: nothing fits between them.
+    w = usable_windows([(0, 1000), (1000, 2000)], margin_ms=200)
+    assert list(zip(w.starts, w.lasts, strict=True)) == [(-FOREVER, -200), (2000, FOREVER)]
+    # A 150 ms gap cannot hold even a zero-length step plus a 200 ms margin.
+    w = usable_windows([(0, 1000), (1150, 2000)], margin_ms=200)
+    assert (1000, 950) not in zip(w.starts, w.lasts, strict=True)
+    assert len(w.starts) == 2
+    # A 500 ms gap holds steps leaving by 1300.
+    w = usable_windows([(0, 1000), (1500, 2000)], margin_ms=200)
+    assert (1000, 1300) in zip(w.starts, w.lasts, strict=True)
+
+
+def test_reserving_writes_physical_and_conflicting_with_the_margin():
+    store = ResourceTimelines(CONFLICTS, margin_ms=200)
+    store.reserve("r1", "a|b", 1000, 2000)
+    assert store.timeline("a|b", Kind.PHYSICAL) == [Interval(1000, 2200, "r1")]
+    for other in ("a", "b", "b|c"):
+        assert store.timeline(other, Kind.CONFLICTING) == [Interval(1000, 2200, "r1")]
+    assert store.timeline("c", Kind.CONFLICTING) == []
+    # A step leaving node b at 2000 overlaps the margin; one entering at 2200 does not.
+    assert not store.is_free("b", 2100, 2150)
+    assert store.is_free("b", 2200, 3000)
+    assert store.is_free("b", 500, 800)  # 800 + 200 == 1000: meets, no overlap
+    assert not store.is_free("b", 500, 801)
+    assert store.is_free("b", 0, 5000, ignore={"r1"})
+
+
+def test_remove_owner_removes_every_interval_of_every_kind():
+    store = ResourceTimelines(CONFLICTS, margin_ms=100)
+    store.reserve("r1", "a", 0, 100)
+    store.reserve("r1", "a|b", 100, 900)
+    store.reserve("r2", "c", 0, 5000)
+    store.block("human:h1", "b", 0, 10_000)
+    store.slow("human:h1", "b|c", 0, 10_000)
+    assert store.owners() == {"r1", "r2", "human:h1"}
+    assert store.remove_owner("r1") == 2 + 1 + 3
+    assert store.owners() == {"r2", "human:h1"}
+    assert all(iv.owner != "r1" for r in CONFLICTS for k in Kind for iv in store.timeline(r, k))
+    assert store.remove_owner("human:h1") == 2
+    assert not store.has("b", Kind.BLOCK) and not store.has("b|c", Kind.SLOW)
+    assert store.remove_owner("nobody") == 0
+
+
+def test_windows_ignore_owners_take_extras_and_slow_zones():
+    store = ResourceTimelines(CONFLICTS, margin_ms=0)
+    store.reserve("r1", "b", 1000, 2000)
+    store.slow("human:h1", "b", 3000, 4000)
+    pairs = lambda w: list(zip(w.starts, w.lasts, strict=True))  # noqa: E731
+    assert pairs(store.windows("b")) == [(-FOREVER, 1000), (2000, FOREVER)]
+    assert pairs(store.windows("b", include_slow=True)) == [
+        (-FOREVER, 1000),
+        (2000, 3000),
+        (4000, FOREVER),
+    ]
+    assert pairs(store.windows("b", ignore={"r1"})) == [(-FOREVER, FOREVER)]
+    assert pairs(store.windows("b", extra=[(5000, 6000)])) == [
+        (-FOREVER, 1000),
+        (2000, 5000),
+        (6000, FOREVER),
+    ]
+    assert pairs(store.windows("b", include_slow=True, min_duration_ms=1500)) == [
+        (-FOREVER, 1000),
+        (4000, FOREVER),
+    ]
+    store.remove_owner("r1")
+    assert pairs(store.windows("b")) == [(-FOREVER, FOREVER)]  # the cache was invalidated
+
+
+def test_prune_forgets_the_past_only():
+    store = ResourceTimelines(CONFLICTS, margin_ms=0)
+    store.reserve("r1", "a", 0, 1000)
+    store.reserve("r1", "a", 5000, 6000)
+    store.block("h", "c", 0, 500)
+    assert store.prune(2000) == 2 + 1  # r1's first step (physical, conflicting), h's block
+    assert {e.interval for e in store.entries("r1")} == {Interval(5000, 6000, "r1")}
+    assert len(store.entries("r1")) == 2 and store.entries("h") == []
+
+
+OPS = st.lists(
+    st.tuples(
+        st.sampled_from(["reserve", "block", "remove"]),
+        st.sampled_from(["r1", "r2", "r3"]),
+        st.sampled_from(sorted(CONFLICTS)),
+        st.integers(0, 50),
+        st.integers(0, 20),
+    ),
+    max_size=30,
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(OPS, st.sampled_from([0, 50, 100]))
+def test_windows_match_a_naive_model(ops, margin):
+    """After any sequence of reservations, blocks and removals, the windows and is_free agree
+    with a naive list of busy spans."""
+    store = ResourceTimelines(CONFLICTS, margin_ms=margin)
+    busy: list[tuple[str, str, int, int]] = []  # (owner, resource, start, end) incl. margin
+    for op, owner, resource, start10, length10 in ops:
+        start, end = start10 * 100, (start10 + length10) * 100
+        if op == "reserve":
+            store.reserve(owner, resource, start, end)
+            busy.append((owner, resource, start, end + margin))
+            busy += [(owner, other, start, end + margin) for other in CONFLICTS[resource]]
+        elif op == "block":
+            store.block(owner, resource, start, end)
+            busy.append((owner, resource, start, end))
+        else:
+            store.remove_owner(owner)
+            busy = [b for b in busy if b[0] != owner]
+    for resource in CONFLICTS:
+        spans = sorted((s, e) for _, r, s, e in busy if r == resource)
+        w = store.windows(resource)
+        for t in range(-100, 7200, 50):
+            for length in (0, 120):
+                naive = all(not (t < e and s < t + length + margin) for s, e in spans)
+                assert store.is_free(resource, t, t + length) == naive
+                fits = any(
+                    a <= t and t + length <= b for a, b in zip(w.starts, w.lasts, strict=True)
+                )
+                assert fits == naive, (resource, t, length)
