@@ -80,7 +80,7 @@ class FleetConfig:
     delay_replan_ms: int = 2_000
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
-    plan_expansions: int = 20_000  # search budget per robot (states expanded, not seconds:
+    plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
     # lockstep runs must not depend on the machine's speed); a robot that gets no plan within
     # it fails and is retried, instead of a failing search exploring for seconds
     planner: PlannerConfig = field(default_factory=PlannerConfig)

@@ -75,7 +75,7 @@ class HapConfig:
     interrupt: Literal["all", "near"] = "all"
     near_radius_m: float = 8.0
     horizon_ms: int = 15_000
-    refresh_ms: int = 1_000
+    refresh_ms: int = 5_000  # windows cover 15 s ahead: refreshing every 5 s keeps them ahead
     stop_timeout_ms: int = 3_000
     retry_ms: int = 3_000
     hir_cooldown_ms: int = 2_000  # ignore further deviation reports this long after a reaction
