@@ -22,8 +22,8 @@ baseline's time over the route search's (median, and over the sum of all probes)
 the same arrival up to the baseline's 100 ms waiting grid (``same_arrival`` counts probes where
 they agree within it).
 
-Run: ``python -m benchmarks planner_speed`` (or ``python -m benchmarks.planner_speed``); writes
-``benchmarks/results/planner_speed.json``. About a minute.
+Run: ``python -m benchmarks planner`` (or ``python -m benchmarks.planner``); writes
+``benchmarks/results/planner.json``. About a minute.
 """
 
 from __future__ import annotations
@@ -48,14 +48,14 @@ from services.fleet.planner import (
     ftw_astar,
 )
 
-NAME = "planner_speed"
+NAME = "planner"
 SEED = 7
-SIZES = (10, 50, 100)
+SIZES = (10, 50, 200)
 PROBES = 40
 MOVINGAI_MAP = Path(
     "/work/shared/data/movingai_mapf/warehouse-10-20-10-2-1/warehouse-10-20-10-2-1.map"
 )
-MOVINGAI_AGENTS = 100
+MOVINGAI_SIZES = (200, 800)
 MOVINGAI_PROBES = 20
 ROUTE_SPEED = 0.8
 START_WINDOW_MS = 30_000
@@ -232,8 +232,8 @@ def movingai_pairs(layout: Layout, scen: Path) -> list[tuple[str, str]]:
     return pairs
 
 
-def movingai_run() -> dict[str, Any]:
-    """100 agents of the MovingAI scenario, then probes from its next pairs."""
+def movingai_run(size: int) -> dict[str, Any]:
+    """``size`` agents of the MovingAI scenario, then probes from its next pairs."""
     if not MOVINGAI_MAP.is_file():
         return {"skipped": f"{MOVINGAI_MAP} not found"}
     started = time.perf_counter()
@@ -249,7 +249,7 @@ def movingai_run() -> dict[str, Any]:
         if start not in used and goal not in used:
             used |= {start, goal}
             agents.append((start, goal))
-        if len(agents) == MOVINGAI_AGENTS:
+        if len(agents) == size:
             break
     reserved = reserve_agents(table, agents, rng)
     probes = []
@@ -267,7 +267,7 @@ def movingai_run() -> dict[str, Any]:
         **reserved,
         **measure(table, probes),
     }
-    print(f"{MOVINGAI_MAP.stem}, {MOVINGAI_AGENTS} agents: {_line(result)}", flush=True)
+    print(f"{MOVINGAI_MAP.stem}, {size} agents: {_line(result)}", flush=True)
     return result
 
 
@@ -280,18 +280,31 @@ def _line(run: dict[str, Any]) -> str:
 
 
 def main() -> dict[str, Any]:
-    """Run every case, write ``benchmarks/results/planner_speed.json``, return the figures."""
+    """Run every case, write ``benchmarks/results/planner.json``, return the figures."""
     started = time.perf_counter()
     before = calibrate()
     runs = default_runs(load_layout("default"))
-    large = movingai_run()
+    large = {str(size): movingai_run(size) for size in MOVINGAI_SIZES}
     plans = ", ".join(f"{n}: {r['plan_ms']['p50']}" for n, r in runs.items())
     speedups = ", ".join(f"{n}: x{r['speedup_p50']}" for n, r in runs.items())
     summary = f"plan p50 ms {plans}; route search vs space-time A* {speedups}"
-    if "skipped" not in large:
-        summary += f"; {large['map']} 100 agents p50 {large['plan_ms']['p50']} ms"
+    for size, run in large.items():
+        if "skipped" not in run:
+            summary += f"; {run['map']} {size} agents p50 {run['plan_ms']['p50']} ms"
+    measured = {f"default-{n}": r for n, r in runs.items()} | {
+        f"movingai-{n}": r for n, r in large.items() if "skipped" not in r
+    }
     result = {
         "summary": summary,
+        "latency_ms": {k: r["plan_ms"] for k, r in measured.items()},
+        "baseline_latency_ms": {k: r["baseline_ms"] for k, r in measured.items()},
+        "targets": {
+            "p95_ms_at_50": [runs["50"]["plan_ms"]["p95"], 5.0],
+            "p95_ms_at_800": [large["800"]["plan_ms"]["p95"], 50.0]
+            if "skipped" not in large["800"]
+            else None,
+            "speedup_at_50": [runs["50"]["speedup_p50"], 20.0],
+        },
         "seed": SEED,
         "default": runs,
         "movingai": large,
