@@ -191,6 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_replay_parser(commands)
     add_scenario_parser(commands)
+    from services.fleet.mapf_cli import add_plan_parser
+
+    add_plan_parser(commands)
     from services.hir.eval_cli import add_hir_convert_parser, add_hir_eval_parser
 
     add_hir_eval_parser(commands)

@@ -27,13 +27,16 @@ standard MAPF one (``/work/shared/data/README.md``, protocol (b)):
 * **Ordering** (:data:`ORDERS`): the initial priority order, then *failed-first restarts*:
   while agents are left unplanned and time remains, the failed agents move to the front (in
   their previous relative order) and the whole instance is replanned; the best pass (most
-  agents planned, then the lowest sum of costs) is kept. The default, ``scen`` (file order)
-  with restarts, gave the best success rate on warehouse-10-20-10-2-1 (see
-  ``benchmarks/mapf.py``).
+  agents planned, then the lowest sum of costs) is kept. The default, ``shortest`` (shortest
+  BFS distance first, ties in scen order) with restarts, gave the best success rate on
+  warehouse-10-20-10-2-1 (first 10 ``random`` scens, 60 s: 10/10 solved at N = 600 against 6
+  for scen order and 9 for longest-first), and also the lowest sum of costs and the shortest
+  runtimes at every N; see ``benchmarks/mapf.py``.
 * **Figures.** ``sum_of_costs``: the sum over planned agents of the step at which each reaches
   its goal for the last time. ``lower_bound``: the sum over *all* agents of the 4-connected BFS
-  distance from start to goal (not the scen's octile ``optimal_length``); it equals the sum of
-  costs' floor when every agent is planned.
+  distance from start to goal (not the scen's octile ``optimal_length``; an unreachable goal
+  adds nothing), so ``sum_of_costs / lower_bound`` bounds the sub-optimality of a
+  fully planned instance. ``runtime_s`` is wall-clock planning time, files not included.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ import heapq
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -59,9 +62,9 @@ Cell = tuple[int, int]
 """A grid cell as ``(x, y)``: column and row, 0-based from the top-left."""
 Visit = tuple[int, int, int | None]
 """One stay of a plan: ``(cell index, t_enter, t_exit)``; ``t_exit`` is None for the last."""
-ORDERS = ("scen", "longest", "shortest")
-"""Initial priority orders: file order, longest BFS distance first, shortest first."""
-DEFAULT_ORDER = "scen"
+ORDERS = ("shortest", "longest", "scen")
+"""Initial priority orders: shortest or longest BFS distance first (ties: scen order), scen."""
+DEFAULT_ORDER = "shortest"
 DEFAULT_TIME_LIMIT_S = 60.0
 UNREACHABLE = np.iinfo(np.int32).max
 """The BFS distance of a cell that cannot reach the target."""
@@ -184,36 +187,49 @@ class Reservations:
     """What planned agents hold: a timeline per cell, and the directed moves they make.
 
     The cell timelines are a :class:`ResourceTimelines` (resource ``c{x}_r{y}``, time unit one
-    step, margin 0; owner ``agent:<id>``). A plan's stay ``[t_enter, t_exit)`` is reserved as
-    given, the last one to :data:`~services.fleet.timeline.FOREVER`. A move from cell a to b
-    entering b at t is kept as a key, so a swap (b to a entering a at t) is a set lookup.
+    step, margin 0; owner ``agent:<id>``), the record of who holds what. A plan's stay
+    ``[t_enter, t_exit)`` is reserved as given, the last one to
+    :data:`~services.fleet.timeline.FOREVER`. The safe intervals of a cell are its free windows,
+    read from the timelines on first use and then kept up to date: a stay that lies inside one
+    safe interval (every stay of a plan found by :func:`sipp`) splits it in place; any other
+    stay makes the cell read its windows afresh. A move from cell a to b entering b at t is kept
+    as :meth:`move_key`, so a swap check is a set lookup.
     """
 
     def __init__(self, grid: Grid) -> None:
         self.grid = grid
         self._names = [cell_id(x, y) for x, y in grid.cells]
         self.timelines = ResourceTimelines({name: () for name in self._names}, margin_ms=0)
-        self._moves: set[int] = set()
+        self.moves: set[int] = set()
         self._windows: dict[int, tuple[list[int], list[int]]] = {}
 
     def reserve(self, owner: str, path: Sequence[Visit]) -> None:
         """Reserve every stay and move of ``path`` for ``owner``."""
         for k, (cell, enter, exit_) in enumerate(path):
-            self.timelines.reserve(
-                owner, self._names[cell], enter, FOREVER if exit_ is None else exit_
-            )
-            self._windows.pop(cell, None)
+            leave = FOREVER if exit_ is None else exit_
+            self.timelines.reserve(owner, self._names[cell], enter, leave)
+            self._split(cell, enter, leave)
             if k:
-                self._moves.add(self.move_key(path[k - 1][0], cell, enter))
+                self.moves.add(self.move_key(path[k - 1][0], cell, enter))
+
+    def _split(self, cell: int, enter: int, leave: int) -> None:
+        """Take ``[enter, leave)`` out of the cached safe intervals of ``cell``."""
+        found = self._windows.get(cell)
+        if found is None:
+            return
+        starts, ends = found
+        k = bisect.bisect_right(starts, enter) - 1
+        if k < 0 or leave > ends[k]:  # not inside one safe interval: read the timeline again
+            del self._windows[cell]
+            return
+        parts = [(s, e) for s, e in ((starts[k], enter), (leave, ends[k])) if s < e]
+        starts[k : k + 1] = [s for s, _ in parts]
+        ends[k : k + 1] = [e for _, e in parts]
 
     def move_key(self, a: int, b: int, t: int) -> int:
         """The key of a move from cell ``a`` to cell ``b`` that enters ``b`` at step ``t``."""
         n = len(self.grid)
         return (t * n + a) * n + b
-
-    def swaps(self, a: int, b: int, t: int) -> bool:
-        """Whether moving ``a`` to ``b`` entering at ``t`` swaps with a reserved ``b`` to ``a``."""
-        return self.move_key(b, a, t) in self._moves
 
     def windows(self, cell: int) -> tuple[list[int], list[int]]:
         """The safe intervals ``[start, end)`` of ``cell``: two sorted lists, starts and ends.
@@ -248,27 +264,27 @@ def sipp(
     :class:`PlanningTimeout` once ``time.perf_counter()`` passes ``deadline``.
     """
     neighbours = grid.neighbours
-    windows = reservations.windows
-    moves = reservations._moves
+    cached, windows = reservations._windows.get, reservations.windows
+    moves = reservations.moves
+    bisect_right, heappush, heappop = bisect.bisect_right, heapq.heappush, heapq.heappop
     n = len(grid)
     starts0, ends0 = windows(start)
-    i0 = bisect.bisect_right(starts0, 0) - 1
+    i0 = bisect_right(starts0, 0) - 1
     if i0 < 0 or ends0[i0] <= 0 or heuristic[start] == UNREACHABLE:
         return None, 0
     key0 = start + n * i0
+    # labels by state key cell + n * interval; with a consistent heuristic a state's first
+    # pop has its least arrival, so a popped entry later than its label is stale
     arrival = {key0: 0}
     parent = {key0: -1}
-    closed: set[int] = set()
-    heap = [(heuristic[start], 0, start, i0)]
+    heap = [(heuristic[start], 0, start, i0, ends0[i0])]
     expansions = 0
     while heap:
-        _, neg_g, cell, i = heapq.heappop(heap)
+        _, neg_g, cell, i, end = heappop(heap)
         key = cell + n * i
-        if key in closed:
-            continue
-        closed.add(key)
         g = -neg_g
-        end = windows(cell)[1][i]
+        if g > arrival[key]:
+            continue
         if cell == goal and end == FOREVER:
             return _visits(key, arrival, parent, n), expansions
         expansions += 1
@@ -276,17 +292,17 @@ def sipp(
             raise PlanningTimeout(f"search from {start} to {goal} passed its deadline")
         earliest = g + 1
         for nxt in neighbours[cell]:
-            s2, e2 = windows(nxt)
+            s2, e2 = cached(nxt) or windows(nxt)
             # from the first interval still open at g + 1; t < e2[j] holds by construction
-            for j in range(bisect.bisect_right(e2, earliest), len(s2)):
+            for j in range(bisect_right(e2, earliest), len(s2)):
                 t = s2[j] if s2[j] > earliest else earliest
-                if t > end or (t * n + nxt) * n + cell in moves:
+                if t > end or (t * n + nxt) * n + cell in moves:  # move_key(nxt, cell, t)
                     break  # a swap at t means the other agent enters ``cell`` at t = end
                 key2 = nxt + n * j
-                if key2 not in closed and t < arrival.get(key2, FOREVER):
+                if t < arrival.get(key2, FOREVER):
                     arrival[key2] = t
                     parent[key2] = key
-                    heapq.heappush(heap, (t + heuristic[nxt], -t, nxt, j))
+                    heappush(heap, (t + heuristic[nxt], -t, nxt, j, e2[j]))
     return None, expansions
 
 
@@ -314,7 +330,6 @@ class PlanResult:
     """The outcome of planning one instance."""
 
     grid: Grid
-    tasks: list[Task]
     paths: list[list[Visit] | None]
     """Per agent (scen order), its plan, or None when it has none."""
     runtime_s: float
@@ -323,7 +338,8 @@ class PlanResult:
     passes: int
     timed_out: bool
     expansions: int
-    priorities: list[int] = field(default_factory=list)
+    """Search expansions over every pass."""
+    priorities: list[int]
     """The agent ids in the priority order of the kept pass."""
 
     @property
@@ -365,12 +381,12 @@ class PlanResult:
         }
 
 
-def initial_order(tasks: Sequence[Task], distance: Sequence[int], order: str) -> list[int]:
+def initial_order(distance: Sequence[int], order: str) -> list[int]:
     """The agent ids in the initial priority order ``order`` (one of :data:`ORDERS`).
 
-    ``distance[i]`` is agent i's BFS distance; ties keep the scen order.
+    ``distance[i]`` is agent i's BFS distance from start to goal; ties keep the scen order.
     """
-    ids = list(range(len(tasks)))
+    ids = list(range(len(distance)))
     if order == "scen":
         return ids
     if order == "longest":
@@ -436,18 +452,15 @@ def plan(
     deadline = started + time_limit_s
     goals = sorted({grid.index[t.goal] for t in tasks})
     rows = grid.distances(goals)
-    row_of = {g: k for k, g in enumerate(goals)}
-    cache: dict[int, list[int]] = {}
+    row_of_goal = {g: k for k, g in enumerate(goals)}
+    row_of = [row_of_goal[grid.index[t.goal]] for t in tasks]
 
     def heuristics(i: int) -> list[int]:
-        goal = grid.index[tasks[i].goal]
-        if goal not in cache:
-            cache[goal] = rows[row_of[goal]].tolist()
-        return cache[goal]
+        return rows[row_of[i]].tolist()  # a list indexes faster than an array in the search
 
-    distance = [int(rows[row_of[grid.index[t.goal]], grid.index[t.start]]) for t in tasks]
+    distance = [int(rows[row_of[i], grid.index[t.start]]) for i, t in enumerate(tasks)]
     lower_bound = sum(d for d in distance if d != UNREACHABLE)
-    priorities = initial_order(tasks, distance, order)
+    priorities = initial_order(distance, order)
     best: tuple[list[list[Visit] | None], list[int]] | None = None
     best_score = (-1, 0)
     seen: set[tuple[int, ...]] = set()
@@ -471,7 +484,6 @@ def plan(
     assert best is not None
     return PlanResult(
         grid=grid,
-        tasks=list(tasks),
         paths=best[0],
         runtime_s=time.perf_counter() - started,
         lower_bound=lower_bound,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -31,15 +32,16 @@ WAREHOUSE_MAP = DATA / "warehouse-10-20-10-2-1.map"
 WAREHOUSE_SCEN = DATA / "warehouse-10-20-10-2-1-random-1.scen"
 
 
-def _solve(rows: list[str], tasks: list[Task], **kwargs: object) -> tuple[PlanResult, dict]:
+def _solve(rows: list[str], tasks: list[Task], **kwargs: Any) -> tuple[PlanResult, dict]:
     """Plan ``tasks`` on ``rows``, check the output independently, return both."""
-    result = plan(Grid.from_rows(rows), tasks, **kwargs)  # type: ignore[arg-type]
+    result = plan(Grid.from_rows(rows), tasks, **kwargs)
     doc = result.to_json()
     assert check(rows, [(t.start, t.goal) for t in tasks], doc) == []
     return result, doc
 
 
 def _cells(doc: dict, agent: int) -> list[tuple[int, int]]:
+    """The cells an agent's output path visits, in order."""
     return [(x, y) for x, y, _, _ in doc["agents"][agent]["path"]]
 
 
@@ -172,6 +174,7 @@ def _brute_force(
 
 
 def _reserve_walk(grid: Grid, res: Reservations, k: int, walk: list, forever: bool) -> None:
+    """Reserve a walk as a plan (its last cell held forever, or only for its last step)."""
     visits: list[Visit] = []
     for cell, t in walk:
         c = grid.index[cell]
@@ -192,7 +195,14 @@ def test_single_agent_sipp_matches_space_time_bfs(case: tuple) -> None:
     grid = Grid.from_rows(rows)
     res = Reservations(grid)
     for k, walk in enumerate(walks):
+        for c in range(len(grid)):  # cache every cell's intervals, so reserving splits them
+            res.windows(c)
         _reserve_walk(grid, res, k, walk, forever)
+    fresh = Reservations(grid)  # the same timelines, intervals read afresh
+    fresh.timelines = res.timelines
+    assert [res.windows(c) for c in range(len(grid))] == [
+        fresh.windows(c) for c in range(len(grid))
+    ]
     target = grid.index[goal]
     heuristic = grid.distances([target])[0].tolist()
     path, _ = sipp(grid, res, grid.index[start], target, heuristic)
