@@ -4,12 +4,13 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint format proto bench clean help
+.PHONY: run test test-slow lint format proto bench clean help
 
 help:
 	@echo "make run    - install into $(VENV) and start the whole local stack (Ctrl-C stops it)"
 	@echo "make test   - lint (ruff) and run the tests"
 	@echo "make bench  - run every benchmark, writing benchmarks/results/<name>.json"
+	@echo "make test-slow - the slow tests (the experiment pipeline end to end)"
 	@echo "make proto  - regenerate the protobuf code from proto/"
 
 $(BIN)/python:
@@ -30,6 +31,9 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/python -m pytest -q
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
 
 format: $(STAMP)
 	$(BIN)/ruff check --fix services tests benchmarks

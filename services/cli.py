@@ -198,6 +198,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_hir_eval_parser(commands)
     add_hir_convert_parser(commands)
+    from services.experiment.cli import add_parsers as add_experiment_parsers
+
+    add_experiment_parsers(commands)
     return parser
 
 

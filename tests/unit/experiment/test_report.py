@@ -1,0 +1,145 @@
+"""The experiment report from a synthetic runs.jsonl: Table I cells, changes, safety, figures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.cli import main
+from services.experiment.report import Stat, relative_change, render_markdown, write_report
+from services.experiment.runner import write_results
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+ROBOT = {"nhir": (50, 54, 58), "shir": (40, 41, 45), "phir": (52, 56, 60)}
+HUMAN = {"nhir": (8, 10, 12), "shir": (8, 8, 8), "phir": (11, 12, 16)}
+ENCOUNTERS = {"nhir": (60, 66, 72), "shir": (6, 6, 6), "phir": (6, 5, 7)}
+
+
+def row(mode: str, humans: int, run: int, **extra: Any) -> dict[str, Any]:
+    """A completed run as the runner writes it (750 s)."""
+    robot, human, encounters = ROBOT[mode][run - 1], HUMAN[mode][run - 1], ENCOUNTERS[mode][run - 1]
+    data: dict[str, Any] = {
+        "mode": mode,
+        "humans": humans,
+        "run": run,
+        "seed": run - 1,
+        "site": f"exp-{mode}-h{humans}-r{run:02d}",
+        "record": f"records/exp-{mode}-h{humans}-r{run:02d}.jsonl",
+        "status": "ok",
+        "duration_s": 750.0,
+        "robot_deliveries": robot,
+        "human_deliveries": human,
+        "total_deliveries": robot + human,
+        "encounters": encounters,
+        "encounters_per_min": encounters / 12.5,
+        "encounter_times_s": [10.0 * (k + 1) for k in range(encounters)],
+        "collisions": 0,
+        "safety_stops": encounters,
+        "replans_by_cause": {"new_job": 100 + run},
+        "human_replans_by_cause": {"human_plan": 10},
+        "hir_detection_delay_s": None if mode == "nhir" else 1.5,
+        "hir_service": mode != "nhir",
+    }
+    data.update(extra)
+    return data
+
+
+@pytest.fixture
+def out(tmp_path: Path) -> Path:
+    rows = [row(m, h, r) for h in (1, 3) for m in ("nhir", "shir", "phir") for r in (1, 2, 3)]
+    rows.append(
+        {
+            "mode": "phir",
+            "humans": 3,
+            "run": 4,
+            "seed": 3,
+            "site": "exp-phir-h3-r04",
+            "record": "records/exp-phir-h3-r04.jsonl",
+            "status": "failed",
+            "error": "fleet exited with code 2 before the simulator finished",
+        }
+    )
+    write_results(tmp_path, rows)
+    config = {"runs": 3, "seed": 0, "duration_s": 750.0, "robots": 20, "layout": "default"}
+    (tmp_path / "experiment.json").write_text(json.dumps({**config, "parallel": 2}))
+    return tmp_path
+
+
+def table_row(text: str, label: str) -> list[str]:
+    """The cells of the Markdown table row that starts with ``label``."""
+    line = next(line for line in text.splitlines() if line.startswith(f"| {label} |"))
+    return [cell.strip() for cell in line.strip("|").split("|")][1:]
+
+
+def test_table_one_has_mean_and_sample_std_beside_the_paper(out: Path):
+    text = write_report(out).read_text()
+    # columns: NHIR, paper, SHIR, paper, PHIR, paper
+    assert table_row(text, "one human: robot deliveries") == [
+        "54.0 ± 4.0",
+        "57.9",
+        "42.0 ± 2.6",
+        "53.2",
+        "56.0 ± 4.0",
+        "58.1",
+    ]
+    assert table_row(text, "one human: human deliveries")[::2] == [
+        "10.0 ± 2.0",
+        "8.0 ± 0.0",
+        "13.0 ± 2.6",
+    ]
+    assert table_row(text, "one human: total")[0] == "64.0 ± 6.0"
+    assert table_row(text, "one human: encounters / min")[:2] == ["5.28 ± 0.48", "5.40"]
+    assert table_row(text, "three humans: encounters / min")[1] == "0.13"
+    # the failed run is not in the statistics, and it is listed
+    assert table_row(text, "three humans: robot deliveries")[4] == "56.0 ± 4.0"
+    assert "## Failed runs" in text and "`exp-phir-h3-r04`: fleet exited" in text
+    assert "Runs completed: 18 of 19." in text
+
+
+def test_changes_phir_vs_nhir_ours_and_the_papers(out: Path):
+    text = write_report(out).read_text()
+    assert table_row(text, "human deliveries, one human") == ["+30 %", "+28 %"]
+    assert table_row(text, "human deliveries, three humans") == ["+30 %", "+207 %"]
+    assert table_row(text, "total, three humans")[1] == "+29 %"
+    assert table_row(text, "encounters / min, one human") == ["−91 %", "−91 %"]
+
+
+def test_collisions_are_checked_and_named(out: Path):
+    assert (
+        "**Collisions: 0 in 18 completed runs** (OK: must be 0)." in write_report(out).read_text()
+    )
+    rows = [row("nhir", 1, 1, collisions=2), row("phir", 1, 1)]
+    text = render_markdown(rows)
+    assert "(**FAIL**: must be 0)" in text
+    assert "`exp-nhir-h1-r01`: 2 collision(s), record `records/exp-nhir-h1-r01.jsonl`" in text
+
+
+def test_figures_are_written_and_the_cli_rebuilds_the_report(out: Path, capsys):
+    assert main(["experiment-report", "--out", str(out)]) == 0
+    assert "report.md" in capsys.readouterr().out
+    for name in ("metrics.png", "encounters_over_time.png"):
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000
+    assert "![Table I measures per mode](metrics.png)" in (out / "report.md").read_text()
+    assert (
+        (out / "runs.csv")
+        .read_text()
+        .splitlines()[0]
+        .startswith(
+            "mode,humans,run,seed,status,robot_deliveries,human_deliveries,total_deliveries,"
+            "encounters_per_min,collisions"
+        )
+    )
+
+
+def test_a_single_run_has_no_std_and_short_runs_are_flagged():
+    assert Stat.of([3.0]) == Stat(3.0, None, 1)
+    assert Stat.of([3.0]).text() == "3.0"
+    assert Stat.of([]) is None
+    assert relative_change(1.0, 0.0) is None
+    text = render_markdown([row("nhir", 1, 1, duration_s=120.0)], {"runs": 2, "duration_s": 120})
+    assert table_row(text, "one human: robot deliveries")[0] == "50.0 (n=1)"
+    assert "not comparable" in text
