@@ -370,9 +370,9 @@ def render_markdown(rows: list[dict[str, Any]], config: dict[str, Any] | None = 
 
 
 def plot_metrics(rows: list[dict[str, Any]], path: Path) -> Path:
-    """Bars (mean, error bar ± std) per Table I metric and mode, a row per worker count;
-    the paper's values as dashed black marks."""
-    humans, modes = humans_of(rows), modes_of(rows)
+    """Bars (mean, error bar ± std) per Table I metric and mode, a row per worker count with
+    completed runs; the paper's values as dashed black marks."""
+    humans, modes = humans_of(ok_rows(rows)), modes_of(rows)
     fig, axes = plt.subplots(
         len(humans),
         len(TABLE_METRICS),
@@ -436,9 +436,9 @@ def _cumulative(times: Sequence[float], grid: np.ndarray) -> np.ndarray:
 
 def plot_encounters(rows: list[dict[str, Any]], path: Path) -> Path:
     """Cumulative encounters over sim time, the mean per mode (band ± std), a panel per
-    worker count."""
+    worker count with completed runs."""
     done = ok_rows(rows)
-    humans, modes = humans_of(rows), modes_of(rows)
+    humans, modes = humans_of(done), modes_of(rows)
     duration = max((float(r.get("duration_s", 0)) for r in done), default=1.0) or 1.0
     grid = np.linspace(0, duration, 200)
     fig, axes = plt.subplots(1, len(humans), figsize=(5.5 * len(humans), 4.0), squeeze=False)

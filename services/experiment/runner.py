@@ -3,9 +3,10 @@
 For each humans count the job sets are generated once (:func:`generate_job_sets`, base seed
 ``seed``) and saved under ``OUT/scenarios/``; every mode runs on the same job sets. Each run is
 its own site (``exp-<mode>-h<humans>-r<run>``) on the one router the runner starts: the
-participants (``fleet``, ``hap --hir-mode MODE`` and, for shir / phir, ``hir --mode MODE``
-when that command exists) first, then ``sim --clock lockstep --wait-for ...``, which exits
-when the scenario's duration is reached. The participants are then stopped (SIGTERM to each
+participants (``fleet``, ``hap --hir-mode MODE`` and, for shir / phir, ``hir`` in that mode
+when the command exists, see :func:`hir_mode_flag`) first, then ``sim --clock lockstep
+--wait-for ...`` (which waits for their liveliness tokens before its first tick and exits
+when the scenario's duration is reached). The participants are then stopped (SIGTERM to each
 process group, SIGKILL after a grace period), the record ``OUT/records/<site>.jsonl`` is
 measured (:mod:`.metrics`) and the results rewritten: ``OUT/runs.jsonl``, ``OUT/runs.csv``.
 

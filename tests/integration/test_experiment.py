@@ -39,6 +39,8 @@ SCHEMA = {
 }
 WALL_CLOCK = {"plan_latency_ms_p50", "plan_latency_ms_p95", "wall_s", "record", "scenario"}
 """Fields that may differ between identical runs: wall-clock latencies and file paths."""
+FOREIGN_EVENTS = {"replan", "human_replan"}
+"""Events of other services than the simulator (the fleet manager, the planner)."""
 
 
 def experiment(out: Path, modes: str) -> subprocess.Popen[str]:
@@ -90,15 +92,25 @@ def runs(out: Path) -> dict[str, dict[str, Any]]:
     return {row["mode"]: row for row in rows}
 
 
-def record_without_latencies(path: str) -> list[dict[str, Any]]:
-    """A record's lines with the replans' wall-clock latencies left out."""
-    lines = []
+def comparable_record(path: str) -> tuple[list[dict[str, Any]], list[str]]:
+    """A record as two comparable parts: its cycle lines with the simulator's own events, and
+    the other services' events and HIR reports, sorted, without the replans' wall-clock
+    latencies. Those arrive outside the clock's handshake, so the cycle that records one may
+    vary; their own ``sim_ms`` and ``seq`` may not."""
+    cycles, foreign = [], []
     for text in Path(path).read_text().splitlines():
         line = json.loads(text)
+        own = []
         for event in line.get("events", []):
-            event.get("replan", {}).pop("latency_us", None)
-        lines.append(line)
-    return lines
+            if FOREIGN_EVENTS & set(event):
+                event.get("replan", {}).pop("latency_us", None)
+                foreign.append(json.dumps(event, sort_keys=True))
+            else:
+                own.append(event)
+        line["events"] = own
+        foreign.extend(json.dumps(r, sort_keys=True) for r in line.pop("hir", []))
+        cycles.append(line)
+    return cycles, sorted(foreign)
 
 
 @pytest.mark.timeout(420)
@@ -134,12 +146,15 @@ def test_ci_experiment_pipeline_invariants_and_determinism(tmp_path: Path):
     assert (first / "metrics.png").stat().st_size > 0
     assert "runs done" in output
 
-    # the same seed gives the same numbers, and the same record, but for wall-clock latencies
+    # the same seed gives the same numbers and the same run, but for wall-clock latencies
     repeat = runs(again)["nhir"]
     original = rows["nhir"]
     assert {k: v for k, v in repeat.items() if k not in WALL_CLOCK} == {
         k: v for k, v in original.items() if k not in WALL_CLOCK
     }
-    assert record_without_latencies(repeat["record"]) == record_without_latencies(
-        original["record"]
-    )
+    repeat_cycles, repeat_foreign = comparable_record(repeat["record"])
+    original_cycles, original_foreign = comparable_record(original["record"])
+    assert len(repeat_cycles) == len(original_cycles)
+    differing = [a["t"] for a, b in zip(repeat_cycles, original_cycles, strict=True) if a != b]
+    assert not differing, f"the runs part at t = {differing[0]} ms ({len(differing)} cycles)"
+    assert repeat_foreign == original_foreign
