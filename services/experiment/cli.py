@@ -44,7 +44,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="base seed of the job sets (0)")
     parser.add_argument("--robots", type=int, default=20, help="robots (%(default)s)")
     parser.add_argument(
-        "--parallel", type=int, default=2, help="runs at a time (%(default)s; 2 cores: 2)"
+        "--parallel",
+        type=int,
+        default=4,
+        help="runs at a time (%(default)s: lockstep runs mostly wait on their handshakes, "
+        "so even on 2 cores 4 at a time is faster than 2)",
     )
     parser.add_argument("--layout", default="default", help="layout file or name (%(default)s)")
     parser.add_argument(

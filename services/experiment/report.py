@@ -10,6 +10,7 @@ sample standard deviation (n - 1; none for a single run).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -177,19 +178,33 @@ def table_one(rows: list[dict[str, Any]], expected_n: int | None = None) -> list
     return lines
 
 
+def paired(rows: list[dict[str, Any]], humans: int, modes: Sequence[str]) -> list[dict[str, Any]]:
+    """The completed runs of job sets (``run``) that completed in every one of ``modes``."""
+    cell = [r for r in ok_rows(rows) if r["humans"] == humans and r["mode"] in modes]
+    runs = {r["run"] for r in cell}
+    complete = {n for n in runs if {r["mode"] for r in cell if r["run"] == n} >= set(modes)}
+    return [r for r in cell if r["run"] in complete]
+
+
 def changes_table(rows: list[dict[str, Any]]) -> list[str]:
-    """PHIR vs NHIR, ours and the paper's, for the metrics of :data:`CHANGES`."""
-    lines = ["| PHIR vs NHIR | ours | paper |", "|---|---|---|"]
+    """PHIR vs NHIR, ours and the paper's, for the metrics of :data:`CHANGES`.
+
+    Ours compares the means over the job sets that completed in both modes (paired), so a
+    failed run does not set one job set against another.
+    """
+    lines = ["| PHIR vs NHIR | ours | job sets | paper |", "|---|---|---|---|"]
     labels = dict(TABLE_METRICS)
     for metric, humans in CHANGES:
         if humans not in humans_of(rows):
             continue
-        phir, nhir = stat(rows, humans, "phir", metric), stat(rows, humans, "nhir", metric)
+        pairs = paired(rows, humans, ("nhir", "phir"))
+        phir, nhir = (stat(pairs, humans, mode, metric) for mode in ("phir", "nhir"))
         ours = relative_change(phir.mean, nhir.mean) if phir and nhir else None
         paper = PAPER_TABLE[humans][metric]
         theirs = relative_change(paper["phir"], paper["nhir"])
         lines.append(
-            f"| {labels[metric]}, {humans_label(humans)} | {_percent(ours)} | {_percent(theirs)} |"
+            f"| {labels[metric]}, {humans_label(humans)} | {_percent(ours)} | "
+            f"{len(pairs) // 2} | {_percent(theirs)} |"
         )
     return lines
 
@@ -275,7 +290,7 @@ def _setup_lines(rows: list[dict[str, Any]], config: dict[str, Any]) -> list[str
     if config:
         wall = (
             f"; wall time {config['wall_s'] / 60:.1f} min ({config.get('wall_s_per_run')} s "
-            "per run)"
+            "per run, amortised)"
             if "wall_s" in config
             else ""
         )
@@ -322,7 +337,8 @@ def render_markdown(rows: list[dict[str, Any]], config: dict[str, Any] | None = 
         "",
         "## PHIR vs NHIR",
         "",
-        "Relative change of the means, (PHIR - NHIR) / NHIR. The paper's headline: human "
+        "Relative change of the means, (PHIR - NHIR) / NHIR, over the job sets that completed "
+        "in both modes (the job sets column). The paper's headline: human "
         "deliveries +28 % (one human) and +207 % (three), total +4 % and +29 %, encounters "
         "−91 % with one human.",
         "",
@@ -384,8 +400,8 @@ def plot_metrics(rows: list[dict[str, Any]], path: Path) -> Path:
         for j, (metric, label) in enumerate(TABLE_METRICS):
             ax = axes[i][j]
             stats = [stat(rows, h, m, metric) for m in modes]
-            means = [s.mean if s else 0.0 for s in stats]
-            errors = [(s.std or 0.0) if s else 0.0 for s in stats]
+            means = [s.mean if s else math.nan for s in stats]  # NaN: no bar
+            errors = [(s.std or 0.0) if s else math.nan for s in stats]
             ax.bar(
                 x,
                 means,
@@ -396,13 +412,15 @@ def plot_metrics(rows: list[dict[str, Any]], path: Path) -> Path:
                 linewidth=0.6,
             )
             decimals = DECIMALS.get(metric, 1)
-            top = max([m + e for m, e in zip(means, errors, strict=True)] + [0.0])
+            top = max([s.mean + (s.std or 0.0) for s in stats if s is not None] + [0.0])
             for k, m in enumerate(modes):
                 paper = PAPER_TABLE.get(h, {}).get(metric, {}).get(m)
                 if paper is not None:
                     ax.hlines(paper, k - 0.42, k + 0.42, colors="black", linestyles="--", lw=1.6)
                     top = max(top, paper)
-                if stats[k] is not None:
+                if stats[k] is None:
+                    ax.text(k, 0, "no run", ha="center", va="bottom", fontsize=8, color="0.4")
+                else:
                     ax.text(
                         k,
                         means[k] + errors[k],

@@ -71,7 +71,7 @@ class ExperimentConfig:
     duration_s: float = 750.0
     seed: int = 0
     robots: int = 20
-    parallel: int = 2
+    parallel: int = 4
     layout: str = "default"
     run_timeout_s: float | None = None
     stall_timeout_s: float = 180.0

@@ -28,10 +28,12 @@ standard MAPF one (``/work/shared/data/README.md``, protocol (b)):
   while agents are left unplanned and time remains, the failed agents move to the front (in
   their previous relative order) and the whole instance is replanned; the best pass (most
   agents planned, then the lowest sum of costs) is kept. The default, ``shortest`` (shortest
-  BFS distance first, ties in scen order) with restarts, gave the best success rate on
-  warehouse-10-20-10-2-1 (first 10 ``random`` scens, 60 s: 10/10 solved at N = 600 against 6
-  for scen order and 9 for longest-first), and also the lowest sum of costs and the shortest
-  runtimes at every N; see ``benchmarks/mapf.py``.
+  BFS distance first, ties in scen order) with restarts, is chosen on warehouse-10-20-10-2-1
+  (``random`` scens, 60 s per instance): every order solves all instances up to N = 600 (first
+  10 scens); at N = 700, shortest- and longest-first each solve 24/25 (scen order 9 of the
+  first 10), and shortest-first has the lowest sum of costs (SoC / lower bound 1.09 against
+  1.27 for scen order and 1.40 for longest-first at N = 400) and is the fastest to N = 600. See
+  ``benchmarks/mapf.py``.
 * **Figures.** ``sum_of_costs``: the sum over planned agents of the step at which each reaches
   its goal for the last time. ``lower_bound``: the sum over *all* agents of the 4-connected BFS
   distance from start to goal (not the scen's octile ``optimal_length``; an unreachable goal

@@ -101,10 +101,22 @@ def test_table_one_has_mean_and_sample_std_beside_the_paper(out: Path):
 
 def test_changes_phir_vs_nhir_ours_and_the_papers(out: Path):
     text = write_report(out).read_text()
-    assert table_row(text, "human deliveries, one human") == ["+30 %", "+28 %"]
-    assert table_row(text, "human deliveries, three humans") == ["+30 %", "+207 %"]
-    assert table_row(text, "total, three humans")[1] == "+29 %"
-    assert table_row(text, "encounters / min, one human") == ["−91 %", "−91 %"]
+    assert table_row(text, "human deliveries, one human") == ["+30 %", "3", "+28 %"]
+    assert table_row(text, "human deliveries, three humans") == ["+30 %", "3", "+207 %"]
+    assert table_row(text, "total, three humans")[2] == "+29 %"
+    assert table_row(text, "encounters / min, one human") == ["−91 %", "3", "−91 %"]
+
+
+def test_changes_compare_only_job_sets_that_completed_in_both_modes():
+    rows = [
+        row("nhir", 1, 1),  # human deliveries 8
+        row("phir", 1, 1),  # 11
+        row("nhir", 1, 2),  # 10; its PHIR run failed: job set 2 is left out
+        {**row("phir", 1, 2), "status": "failed"},
+        row("phir", 1, 3),  # 16; no NHIR run: left out
+    ]
+    text = render_markdown(rows)
+    assert table_row(text, "human deliveries, one human")[:2] == ["+38 %", "1"]  # 11 vs 8
 
 
 def test_collisions_are_checked_and_named(out: Path):
