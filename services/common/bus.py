@@ -337,6 +337,8 @@ class Bus:
                 self.stats.add("query_errors")
                 log.exception("query handler failed", extra={"key": key})
                 query.reply_err(f"{type(exc).__name__}: {exc}".encode())
+            finally:
+                query.drop()  # finalise now (see :meth:`reply`)
 
         queryable = self.session.declare_queryable(key, on_query)
         self._keep(queryable)
@@ -366,12 +368,15 @@ class Bus:
         answer is an error, or when it does not decode as an accepted type.
         """
         payload, encoding = codec.encode(message)
+        # No consolidation: the default (latest) holds every reply back until the queryable
+        # has finalised the query, so one late finalisation turned into a whole timeout.
         replies = self.session.get(
             key,
             payload=payload,
             encoding=zenoh.Encoding(encoding),
             timeout=timeout,
             congestion_control=zenoh.CongestionControl.BLOCK,
+            consolidation=zenoh.ConsolidationMode.NONE,
         )
         for reply in replies:
             if reply.ok is None:
@@ -408,12 +413,20 @@ class Bus:
             except CodecError as exc:
                 self._rejected(str(query.key_expr), type(exc).__name__, exc)
                 query.reply_err(f"bad request: {exc}".encode())
+                query.drop()
 
     @staticmethod
     def reply(query: zenoh.Query, message: Message) -> None:
-        """Answer a request taken with :meth:`next_request`."""
+        """Answer a request taken with :meth:`next_request`, and finalise it.
+
+        The query is finalised (``drop``) at once rather than whenever Python frees the
+        object: until then the requester's zenoh keeps the query open.
+        """
         payload, encoding = codec.encode(message)
-        query.reply(query.key_expr, payload, encoding=zenoh.Encoding(encoding))
+        try:
+            query.reply(query.key_expr, payload, encoding=zenoh.Encoding(encoding))
+        finally:
+            query.drop()
 
     # liveliness ---------------------------------------------------------------------------
     def declare_alive(self, key: str) -> zenoh.LivelinessToken:

@@ -109,6 +109,10 @@ def service_context(name: str, settings: ServiceSettings) -> Iterator[ServiceCon
         log.info("ready")
         try:
             yield ctx
+        except Exception:
+            # Whatever escapes a service's loop is a bug: keep its traceback in the log.
+            log.exception("service failed")
+            raise
         finally:
             ctx.stopping.set()
             beacon.join(timeout=2.0)

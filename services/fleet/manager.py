@@ -398,11 +398,19 @@ class FleetManager:
                 failed.append(robot_id)
         if failed:  # roll back: nobody moves, the human's windows go too
             self.table.release(owner)
-            for robot_id, plan in saved.items():
+            for robot_id in saved:  # all first: one's old plan may cross another's new one
                 self.table.release(robot_id)
-                if plan is not None:
-                    self.table.reserve(plan)
+            for robot_id, plan in saved.items():
                 view = self.robots[robot_id]
+                if plan is not None:
+                    try:
+                        self.table.reserve(plan)
+                    except ReservationConflict as exc:
+                        log.warning(
+                            "cannot restore a plan after a failed evasion",
+                            extra={"robot": robot_id, "detail": str(exc)},
+                        )
+                        self._park(view)
                 view.plan_id, view.goal, view.goal_action = saved_views[robot_id]
                 view.evading = False
             del self._out.plans[saved_out[0] :]

@@ -117,7 +117,16 @@ class FleetLoop:
         bus = self.ctx.bus
         while (taken := bus.next_request(self.requests, pb.FleetRequest)) is not None:
             query, request = taken
-            reply = self.manager.handle(request)  # type: ignore[arg-type]
+            try:
+                reply = self.manager.handle(request)  # type: ignore[arg-type]
+            except Exception as exc:  # a bug: answer it, keep the trace, keep running
+                self.ctx.log.exception("request handler failed")
+                self.ctx.bus.stats.add("request_errors")
+                reply = pb.FleetReply(
+                    request_id=request.request_id,  # type: ignore[attr-defined]
+                    ok=False,
+                    error=f"internal error: {type(exc).__name__}: {exc}",
+                )
             self._publish(self.manager.flush())  # before the reply: see FleetManager.flush
             bus.reply(query, reply)
             if not reply.ok:

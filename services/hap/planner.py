@@ -79,6 +79,8 @@ class HapConfig:
     stop_timeout_ms: int = 3_000
     retry_ms: int = 3_000
     hir_cooldown_ms: int = 2_000  # ignore further deviation reports this long after a reaction
+    period_ms: int = 100  # the simulator's cycle (how fresh a "current" HIR report is)
+    hir_retries: int = 2  # then the stopped worker resumes (robots' safety stops take over)
 
 
 @dataclass
@@ -102,6 +104,10 @@ class HumanTrack:
     pending_cause: int = pb.REPLAN_CAUSE_HUMAN_PLAN
     pending_path: list[str] = field(default_factory=list)  # a path to give once robots stopped
     replans: int = 0
+    last_report: pb.HirReport | None = None  # the latest deviation report, and when it came
+    last_report_ms: int = -(10**9)
+    stopped_by_hir: bool = False
+    hir_retries: int = 0  # reactions retried for the same deviation while the worker stood
 
 
 @dataclass
@@ -328,20 +334,19 @@ class HumanAwarePlanner:
 
     def on_hir(self, report: pb.HirReport) -> None:
         """React to an intention-recognition report (ignored in ``nhir`` mode)."""
-        if self.config.mode == "nhir" or not report.deviating:
+        if self.config.mode == "nhir":
             return
         track = self.humans.get(report.human_id)
-        if track is None or track.phase != "following":
+        if track is None:
+            return
+        track.last_report = report if report.deviating else None
+        track.last_report_ms = self.now_ms
+        if not report.deviating or track.phase != "following":
             return
         if self.now_ms - track.last_hir_ms < self.config.hir_cooldown_ms:
             return
         track.last_hir_ms = self.now_ms
-        here = self.geometry.nearest_human_node(track.x, track.y)
-        if report.original_goal_likely or not report.paths:
-            path = self.geometry.path(here, track.goal) if track.goal else None
-        else:
-            segment = longest_common_segment([list(p.nodes) for p in report.paths])
-            path = segment if len(segment) >= 2 else None
+        path = self._hir_path(track, report)
         if path is None:
             self._instruct(
                 track,
@@ -351,8 +356,19 @@ class HumanAwarePlanner:
                 deviated=True,
             )
             track.phase, track.retry_at_ms = "stopped", self.now_ms + self.config.retry_ms
+            track.stopped_by_hir = True
             return
         self._begin(track, pb.REPLAN_CAUSE_HIR, path)
+
+    def _hir_path(self, track: HumanTrack, report: pb.HirReport) -> list[str] | None:
+        """What a deviation report says to plan: the way to the original goal when HIR
+        thinks the worker still heads there, else the predicted paths' longest common
+        segment (None when it is shorter than two nodes)."""
+        if report.original_goal_likely or not report.paths:
+            here = self.geometry.nearest_human_node(track.x, track.y)
+            return self.geometry.path(here, track.goal) if track.goal else None
+        segment = longest_common_segment([list(p.nodes) for p in report.paths])
+        return segment if len(segment) >= 2 else None
 
     # the cycle ----------------------------------------------------------------------------
     def step(self, now_ms: int) -> HapOutput:
@@ -373,6 +389,9 @@ class HumanAwarePlanner:
                 self._plan(track)
             return
         if track.phase in ("waiting", "stopped") and self.now_ms >= track.retry_at_ms:
+            if track.phase == "stopped" and track.stopped_by_hir and self._retry_hir(track):
+                return
+            track.stopped_by_hir = False
             if track.phase == "stopped":
                 self._instruct(
                     track, pb.INSTRUCTION_KIND_RESUME, pb.REPLAN_CAUSE_FAILED_RETRY, "resume"
@@ -394,6 +413,24 @@ class HumanAwarePlanner:
                 track.assignment = None  # done: the next assignment comes from the simulator
             if self.now_ms - track.windows_at_ms >= config.refresh_ms:
                 self._send_windows(track)
+
+    def _retry_hir(self, track: HumanTrack) -> bool:
+        """A worker stopped because of a deviation: if HIR still sees them deviate (a report
+        this cycle or the last) with a usable prediction, plan that again while they stand,
+        rather than letting them walk on towards robots planned around the wrong path."""
+        report, config = track.last_report, self.config
+        if report is None or self.now_ms - track.last_report_ms > 2 * config.period_ms:
+            return False
+        if track.hir_retries >= config.hir_retries:
+            track.hir_retries = 0
+            return False
+        path = self._hir_path(track, report)
+        if path is None:
+            return False
+        track.hir_retries += 1
+        track.last_hir_ms = self.now_ms
+        self._begin(track, pb.REPLAN_CAUSE_HIR, path)
+        return True
 
     def _begin(self, track: HumanTrack, cause: int, path: list[str] | None) -> None:
         """Interrupt the robots, then (once they stopped) plan ``path`` or a new one."""
@@ -423,15 +460,7 @@ class HumanAwarePlanner:
             start, goal = fixed[0], fixed[-1]
             path = self.geometry.path(start, goal, blocked, allowed=set(fixed))
             if path is None:
-                self._release_robots(track)
-                self._instruct(
-                    track,
-                    pb.INSTRUCTION_KIND_STOP,
-                    cause,
-                    "the predicted segment is blocked",
-                    deviated=True,
-                )
-                track.phase, track.retry_at_ms = "stopped", self.now_ms + self.config.retry_ms
+                self._evade_for_segment(track, start, goal, set(fixed), cause)
                 return
         else:
             path = self.geometry.path(here, track.goal, blocked) if track.goal else None
@@ -486,6 +515,36 @@ class HumanAwarePlanner:
         )
         track.phase, track.retry_at_ms = "waiting", self.now_ms + self.config.retry_ms
 
+    def _evade_for_segment(
+        self, track: HumanTrack, start: str, goal: str, allowed: set[str], cause: int
+    ) -> None:
+        """Stopped robots stand on the predicted segment: the worker is going there anyway,
+        so move the robots off it (the evasive manoeuvre); if that fails, stop the worker."""
+        path = self.geometry.path(start, goal, allowed=allowed)
+        reply = None
+        if path is not None:
+            reply = self._call(
+                pb.FleetRequest(
+                    evade=pb.EvadeHuman(human_id=track.id, windows=self._windows(track, path))
+                )
+            )
+            if reply is None:
+                return self._cannot_plan(track, cause)
+        self._release_robots(track)
+        if path is not None and reply is not None and reply.ok:
+            moved = ", ".join(reply.robot_ids) or "none"
+            self._follow(track, path, cause, f"robots moved off the predicted path: {moved}")
+            return
+        self._instruct(
+            track,
+            pb.INSTRUCTION_KIND_STOP,
+            cause,
+            "the predicted segment is blocked",
+            deviated=True,
+        )
+        track.phase, track.retry_at_ms = "stopped", self.now_ms + self.config.retry_ms
+        track.stopped_by_hir = True
+
     def _follow(self, track: HumanTrack, path: list[str], cause: int, detail: str) -> None:
         self._plans += 1
         track.plan_id = f"{track.id}-hap-{self._plans}"
@@ -502,6 +561,10 @@ class HumanAwarePlanner:
             created_ms=self.now_ms,
         )
         plan.windows.extend(self._windows(track, path))
+        if track.activity == pb.HUMAN_ACTIVITY_STOPPED:
+            # A worker who ignores the plan (deviating elsewhere) must not stay frozen.
+            self._instruct(track, pb.INSTRUCTION_KIND_RESUME, cause, "go on")
+        track.stopped_by_hir, track.hir_retries = False, 0
         self._instruct(
             track,
             pb.INSTRUCTION_KIND_FOLLOW,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -100,11 +101,43 @@ def test_hir_flags_the_deviation_and_names_the_destination(router, site, tmp_pat
     assert lines[-1]["counters"]["collisions"] == 0
 
 
+def robot_entries(lines: list[dict]) -> list[tuple[int, str]]:
+    """Encounters in which the robot moved into the worker's safety region 1: the robot's
+    position changed in the cycle before (a worker walking up to a standing robot is an
+    encounter too, but not a robot entering the worker's region)."""
+    cycles = [x for x in lines if x["kind"] == "cycle"]
+    entries = []
+    for before, now in itertools.pairwise(cycles):
+        where = {r[0]: (r[1], r[2]) for r in before["robots"]}
+        for event in now["events"]:
+            if "encounter" in event:
+                robot = event["encounter"]["robot_id"]
+                moved = where.get(robot) != next(
+                    (r[1], r[2]) for r in now["robots"] if r[0] == robot
+                )
+                if moved:
+                    entries.append((now["t"], robot))
+    return entries
+
+
 @pytest.mark.timeout(600)
 def test_phir_avoids_encounters_that_nhir_has(router, tmp_path):
     scenario, _ = deviating_scenario(tmp_path / "scenario.json")
-    phir = run_stack(router, "cmp-phir", scenario, tmp_path / "phir.jsonl", "phir")[-1]
-    nhir = run_stack(router, "cmp-nhir", scenario, tmp_path / "nhir.jsonl", "nhir")[-1]
-    print(json.dumps({"phir": phir["counters"], "nhir": nhir["counters"]}), file=sys.stderr)
-    assert phir["counters"]["collisions"] == 0 and nhir["counters"]["collisions"] == 0
-    assert phir["counters"]["encounters"] <= nhir["counters"]["encounters"]
+    phir_lines = run_stack(router, "cmp-phir", scenario, tmp_path / "phir.jsonl", "phir")
+    nhir_lines = run_stack(router, "cmp-nhir", scenario, tmp_path / "nhir.jsonl", "nhir")
+    phir, nhir = phir_lines[-1]["counters"], nhir_lines[-1]["counters"]
+    print(json.dumps({"phir": phir, "nhir": nhir}), file=sys.stderr)
+    assert phir["collisions"] == 0 and nhir["collisions"] == 0
+    replans = [
+        e["human_replan"]
+        for c in phir_lines
+        if c["kind"] == "cycle"
+        for e in c["events"]
+        if "human_replan" in e
+    ]
+    assert any(
+        r.get("cause") == "REPLAN_CAUSE_HIR" and r.get("instruction") == "INSTRUCTION_KIND_FOLLOW"
+        for r in replans
+    ), "the deviating worker got a new plan"
+    assert robot_entries(phir_lines) == [], "no robot drove into the worker's safety region 1"
+    assert nhir["encounters"] > phir["encounters"], "nhir has safety stops that phir avoids"
