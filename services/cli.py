@@ -25,6 +25,7 @@ SERVICES: dict[str, str] = {
     "fleet": "services.fleet.cli",
     "hap": "services.hap.cli",
     "hir": "services.hir.cli",
+    "gateway": "services.gateway.cli",
 }
 
 

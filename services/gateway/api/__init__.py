@@ -1,0 +1,1 @@
+"""The REST API of the gateway: one router per resource."""
