@@ -216,8 +216,11 @@ class FleetManager:
 
     def add_order(self, order: pb.Order) -> None:
         """Accept an order (or fail it at once, with the reason, if it names unknown things)."""
-        if order.id in self.jobs:
-            return  # a retry of an order we have: idempotent
+        known = self.jobs.get(order.id)
+        if known is not None:  # a retry of an order we have: idempotent, but say where it is
+            if known.log and not known.synthetic:
+                self._out.statuses.append(known.log[-1])
+            return
         job = Job(order=pb.Order())
         job.order.CopyFrom(order)
         job.station = order.station
@@ -257,7 +260,9 @@ class FleetManager:
         return True
 
     def decommission(self, robot_id: str) -> bool:
-        """Take a robot out of service; its job (if any) goes back to the queue."""
+        """Take a robot out of service. A job still fetching its rack goes back to the queue;
+        one whose rack the robot carries waits for the robot's recommission (the rack is on
+        it)."""
         view = self.robots.get(robot_id)
         if view is None:
             return False

@@ -59,6 +59,7 @@ class FleetLoop:
                 (keys.events("plan_rejected"), pb.Event),
                 (keys.orders_new(), pb.Order),
                 (keys.orders_cancel(), pb.OrderCancel),
+                (keys.robot_command(), pb.RobotCommand),  # (de)commissions from the gateway
             ],
         )
         self._open_orders = pb.OrderStatusList()
@@ -108,10 +109,30 @@ class FleetLoop:
                     manager.add_order(message)
                 elif isinstance(message, pb.OrderCancel):
                     manager.cancel(message.order_id, message.reason or "cancelled")
+                elif isinstance(message, pb.RobotCommand):
+                    self._command(message)
             manager.observe(states, events)
             self._publish(manager.step(int(tick.sim_ms)))
             self.participant.ack(tick)
         return 0
+
+    def _command(self, command: pb.RobotCommand) -> None:
+        """Decommission / recommission from the gateway (stops and interrupts on the same
+        key are the fleet's own commands, heard back)."""
+        if command.kind == pb.ROBOT_COMMAND_KIND_DECOMMISSION:
+            done = self.manager.decommission(command.robot_id)
+        elif command.kind == pb.ROBOT_COMMAND_KIND_RECOMMISSION:
+            done = self.manager.recommission(command.robot_id)
+        else:
+            return
+        self.ctx.log.info(
+            "robot command",
+            extra={
+                "robot": command.robot_id,
+                "kind": pb.RobotCommandKind.Name(command.kind),
+                "done": done,
+            },
+        )
 
     def _serve_requests(self) -> None:
         bus = self.ctx.bus

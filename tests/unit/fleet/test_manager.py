@@ -191,3 +191,15 @@ def test_decommissioned_robot_gets_no_work(layout):
     run.until(60_000)
     assert all(j.robot != "r001" for j in run.fleet.jobs.values())
     assert run.fleet.recommission("r001")
+
+
+def test_an_order_sent_again_changes_nothing_but_its_status_is_published_again(layout):
+    orders = [OrderSpec(at_s=0.5, id="o1", rack="R001")]
+    run = Run(layout, few_robots(orders, robots=2))
+    run.until(5_000)
+    before = len(run.fleet.jobs), list(run.fleet.queue), run.fleet.jobs["o1"].status
+    run.fleet.add_order(run.fleet.jobs["o1"].order)  # e.g. a restarted gateway re-sends it
+    out = run.fleet.flush()
+    assert (len(run.fleet.jobs), list(run.fleet.queue), run.fleet.jobs["o1"].status) == before
+    assert [s.order_id for s in out.statuses] == ["o1"]
+    assert out.statuses[0].status == before[2]
