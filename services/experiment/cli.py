@@ -32,7 +32,10 @@ def _int_list(text: str) -> tuple[int, ...]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``aisle experiment``."""
     parser.add_argument(
-        "--modes", default="nhir,shir,phir", help="comma-separated modes (%(default)s)"
+        "--modes",
+        default="nhir,shir,phir",
+        help="comma-separated modes (%(default)s; also phir-near: PHIR interrupting only the "
+        "robots near the worker, our improvement, reported against PHIR)",
     )
     parser.add_argument(
         "--humans", type=_int_list, default=(1, 3), help="comma-separated worker counts (1,3)"

@@ -75,7 +75,7 @@ OTHER_METRICS = (
 )
 """Further measures: metric key, label and decimals."""
 
-MODE_COLOURS = {"nhir": "#8c8c8c", "shir": "#f28e2b", "phir": "#1f77b4"}
+MODE_COLOURS = {"nhir": "#8c8c8c", "shir": "#f28e2b", "phir": "#1f77b4", "phir-near": "#2ca02c"}
 DECIMALS = {"encounters_per_min": 2}
 
 
@@ -209,6 +209,25 @@ def changes_table(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def ours_table(rows: list[dict[str, Any]], mode: str = "phir-near") -> list[str]:
+    """Our improvement against PHIR on the same job sets (paired), for the metrics of
+    :data:`CHANGES`; empty when the runs do not include ``mode``."""
+    if mode not in modes_of(rows):
+        return []
+    lines = [f"| {mode.upper()} vs PHIR | change | job sets |", "|---|---|---|"]
+    labels = dict(TABLE_METRICS)
+    for metric, humans in CHANGES:
+        if humans not in humans_of(rows):
+            continue
+        pairs = paired(rows, humans, ("phir", mode))
+        ours, phir = (stat(pairs, humans, m, metric) for m in (mode, "phir"))
+        change = relative_change(ours.mean, phir.mean) if ours and phir else None
+        lines.append(
+            f"| {labels[metric]}, {humans_label(humans)} | {_percent(change)} | {len(pairs) // 2} |"
+        )
+    return lines
+
+
 def safety_section(rows: list[dict[str, Any]]) -> list[str]:
     """Collisions (which must be 0) and the other safety counters, per worker count and mode."""
     done = ok_rows(rows)
@@ -308,7 +327,11 @@ def _setup_lines(rows: list[dict[str, Any]], config: dict[str, Any]) -> list[str
             f"not comparable with the paper's {PAPER_DURATION_S:g} s runs (the rates are)."
         )
     no_hir = sorted(
-        {r["mode"] for r in rows if r["mode"] in ("shir", "phir") and not r.get("hir_service")}
+        {
+            r["mode"]
+            for r in rows
+            if r["mode"] in ("shir", "phir", "phir-near") and not r.get("hir_service")
+        }
     )
     if no_hir:
         lines.append(
@@ -344,6 +367,21 @@ def render_markdown(rows: list[dict[str, Any]], config: dict[str, Any] | None = 
         "",
         *changes_table(rows),
         "",
+        *(
+            [
+                "## Beyond the paper: PHIR-NEAR",
+                "",
+                "PHIR-NEAR is PHIR whose human-aware planner interrupts only the robots within "
+                "8 m of the worker or of their path (`aisle hap --interrupt near`) instead of "
+                "every robot in the warehouse. Relative change of the means against PHIR, on "
+                "the same job sets.",
+                "",
+                *ours_table(rows),
+                "",
+            ]
+            if ours_table(rows)
+            else []
+        ),
         "## Safety",
         "",
         *safety_section(rows),

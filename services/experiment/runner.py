@@ -37,10 +37,28 @@ from typing import IO, Any, TextIO
 
 from services.common.errors import AisleError, ConfigError
 
-MODES = ("nhir", "shir", "phir")
+PAPER_MODES = ("nhir", "shir", "phir")
 """The paper's modes, in its column order."""
-HIR_MODES = frozenset({"shir", "phir"})
+MODES = (*PAPER_MODES, "phir-near")
+"""Every mode: the paper's, then ours. ``phir-near`` is PHIR whose human-aware planner
+interrupts only the robots near the worker and their path (``aisle hap --interrupt near``)
+rather than every robot of the warehouse."""
+HIR_MODES = frozenset({"shir", "phir", "phir-near"})
 """Modes in which the ``hir`` service runs."""
+
+
+def hap_args(mode: str) -> list[str]:
+    """The ``aisle hap`` options of a mode."""
+    if mode == "phir-near":
+        return ["--hir-mode", "phir", "--interrupt", "near"]
+    return ["--hir-mode", mode]
+
+
+def hir_mode(mode: str) -> str:
+    """The ``aisle hir`` mode of a mode that runs HIR."""
+    return "phir" if mode == "phir-near" else mode
+
+
 GRACE_S = 3.0
 """How long a stopped process may take to exit before it is killed."""
 TAIL_LINES = 12
@@ -349,11 +367,11 @@ class ExperimentRunner:
             ("fleet", aisle_argv("fleet", *bus, "--layout", self.config.layout)),
             (
                 "hap",
-                aisle_argv("hap", *bus, "--layout", self.config.layout, "--hir-mode", spec.mode),
+                aisle_argv("hap", *bus, "--layout", self.config.layout, *hap_args(spec.mode)),
             ),
         ]
         if hir_flag:
-            commands.append(("hir", aisle_argv("hir", *bus, hir_flag, spec.mode)))
+            commands.append(("hir", aisle_argv("hir", *bus, hir_flag, hir_mode(spec.mode))))
         wait_for = ",".join(name for name, _argv in commands)
         commands.append(
             (

@@ -108,6 +108,7 @@ class HumanTrack:
     last_report_ms: int = -(10**9)
     stopped_by_hir: bool = False
     hir_retries: int = 0  # reactions retried for the same deviation while the worker stood
+    followed_at_ms: int = -(10**9)  # when the worker was last given a plan
 
 
 @dataclass
@@ -411,6 +412,16 @@ class HumanAwarePlanner:
                 and (self._here(track) == track.goal)
             ):
                 track.assignment = None  # done: the next assignment comes from the simulator
+            elif (
+                track.activity == pb.HUMAN_ACTIVITY_WAITING
+                and track.assignment is not None
+                and self.now_ms - track.followed_at_ms > 2 * config.period_ms
+            ):
+                # The worker stands without a plan: they finished one that did not lead to
+                # their task (a deviation's) or dropped it. Plan the task again.
+                track.phase, track.plan_nodes = "idle", []
+                track.pending_cause = pb.REPLAN_CAUSE_HUMAN_PLAN
+                return
             if self.now_ms - track.windows_at_ms >= config.refresh_ms:
                 self._send_windows(track)
 
@@ -565,6 +576,7 @@ class HumanAwarePlanner:
             # A worker who ignores the plan (deviating elsewhere) must not stay frozen.
             self._instruct(track, pb.INSTRUCTION_KIND_RESUME, cause, "go on")
         track.stopped_by_hir, track.hir_retries = False, 0
+        track.followed_at_ms = self.now_ms
         self._instruct(
             track,
             pb.INSTRUCTION_KIND_FOLLOW,

@@ -188,3 +188,24 @@ def test_when_the_fleet_does_not_answer_the_worker_is_told_to_stop():
     stops = [i for i in stack.instructions if i.kind == pb.INSTRUCTION_KIND_STOP]
     assert stops and "does not answer" in stops[0].reason
     assert stack.hap.fleet_failures >= 1
+
+
+def test_a_worker_left_without_a_plan_is_planned_again():
+    """E.g. a deviating worker who accepted a plan to where they were going and got there:
+    they stand waiting, and the planner, which still thinks they follow, plans their task."""
+    layout = load_layout("default")
+    base = generate_scenario(layout, 4, robots=4, humans=1, duration_s=120)
+    stack = Stack(layout, base)
+    stack.until(2_000)
+    human = base.humans[0].id
+    follows = [i for i in stack.instructions if i.kind == pb.INSTRUCTION_KIND_FOLLOW]
+    assert follows and stack.hap.humans[human].phase == "following"
+    stack.world.apply_instruction(
+        pb.HumanInstruction(human_id=human, kind=pb.INSTRUCTION_KIND_WAIT, reason="test")
+    )
+    stack.until(stack.world.t_ms + 100)
+    assert stack.world.humans[human].activity == pb.HUMAN_ACTIVITY_WAITING
+    stack.until(stack.world.t_ms + 6_000)
+    again = [i for i in stack.instructions if i.kind == pb.INSTRUCTION_KIND_FOLLOW]
+    assert len(again) > len(follows), "the waiting worker got a new plan"
+    assert stack.world.humans[human].activity != pb.HUMAN_ACTIVITY_WAITING
