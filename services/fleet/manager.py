@@ -96,6 +96,7 @@ class RobotView:
     motion: int = pb.MOTION_STATE_UNSPECIFIED
     carried_rack: str = ""
     sim_plan_id: str = ""  # the plan the robot says it executes
+    reserved: Plan | None = None  # the table's plan behind ``plan_id``
     delay_ms: int = 0
     mode: str = "idle"
     job: str = ""  # order id
@@ -143,6 +144,7 @@ class FleetManager:
         self.chargers = sorted(layout.chargers)
         self.now_ms = 0
         self.latencies_us: list[int] = []
+        self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ids = itertools.count(1)
         self._event_seq = itertools.count(1)
         self._out = Outbox()
@@ -689,6 +691,7 @@ class FleetManager:
         job: Job | None,
     ) -> None:
         view.plan_id = f"{view.id}-{next(self._plan_ids)}"
+        view.reserved = plan
         view.goal = plan.request.goal
         view.goal_action = plan.request.goal_action
         self._out.plans.append(
@@ -706,10 +709,29 @@ class FleetManager:
         )
 
     def _failed(self, view: RobotView, reason: str) -> None:
+        log.info("no plan", extra={"robot": view.id, "reason": reason})
+        if (
+            view.plan_id
+            and view.plan_id == view.sim_plan_id
+            and (self.table.plans.get(view.id) is view.reserved)
+        ):
+            return  # it drives on along its current plan, still reserved; replanned later
         view.mode = "failed"
         view.retry_at_ms = self.now_ms + self.config.retry_ms
-        log.info("no plan", extra={"robot": view.id, "reason": reason})
-        self._park(view)
+        if view.sim_plan_id:
+            # Its plan's reservations are gone (released to make room for another robot):
+            # it must not drive on along it. Stop it where it is and hold that.
+            self._out.commands.append(
+                pb.RobotCommand(
+                    robot_id=view.id,
+                    kind=pb.ROBOT_COMMAND_KIND_STOP,
+                    reason=f"no plan: {reason}",
+                    sim_ms=self.now_ms,
+                )
+            )
+        view.plan_id = ""
+        if view.resource:
+            self._hold_place(view, view.resource)
 
     def _interrupt(self, view: RobotView) -> None:
         view.mode = "interrupted"
@@ -724,8 +746,9 @@ class FleetManager:
 
     def _hold_place(self, view: RobotView, resource: str) -> None:
         """Reserve ``resource`` for a robot that is physically there now. Humans' windows do
-        not bind it (where a robot *is* is a fact; the human-aware planner moves it), other
-        robots' reservations do: a conflict there is logged (someone was planned through)."""
+        not bind it (where a robot *is* is a fact; the human-aware planner moves it), and
+        neither do other robots' plans: robots planned through the place are replanned
+        around it (the robot there wins; a plan through it would drive into it)."""
         start, end = self.now_ms, self.now_ms + self.config.park_ms
         humans = frozenset(o for o in self.table.timelines.owners() if o.startswith("human:"))
         request = PlanRequest(
@@ -737,14 +760,39 @@ class FleetManager:
         previous = self.table.release(view.id)
         try:
             self.table.reserve(plan)
-        except ReservationConflict as exc:
+            return
+        except ReservationConflict:
+            pass
+        victims = {
+            owner: self.table.plans[owner]
+            for owner in self._owners_near(resource, start, end, exclude=view.id)
+            if owner in self.robots and not self.robots[owner].held
+        }
+        for owner in victims:
+            self.table.release(owner)
+        try:
+            self.table.reserve(plan)
+        except ReservationConflict as exc:  # a held robot's place: they stand too close
             log.warning(
                 "cannot reserve where a robot stands",
                 extra={"robot": view.id, "resource": resource, "detail": str(exc)},
             )
-            if previous is not None:
-                with contextlib.suppress(ReservationConflict):
-                    self.table.reserve(previous)
+            for old in (*victims.values(), previous):
+                if old is not None:
+                    with contextlib.suppress(ReservationConflict):
+                        self.table.reserve(old)
+            return
+        if self._holding > 2:  # a cascade: the others' retries will sort it out
+            return
+        self._holding += 1
+        try:
+            for owner in sorted(victims):
+                other = self.robots[owner]
+                self._plan_current(
+                    other, self.jobs.get(other.job), pb.REPLAN_CAUSE_DELAY, f"around {view.id}"
+                )
+        finally:
+            self._holding -= 1
 
     def _stand_firm(self, view: RobotView, cause: int) -> None:
         """The robot stays where it physically is for now: stop it, reserve its resource,
@@ -760,14 +808,7 @@ class FleetManager:
         ]
         for owner in victims:
             self.table.release(owner)
-        self.table.release(view.id)
-        try:
-            self.table.park(view.id, resource, start, end)
-        except ReservationConflict as exc:
-            log.warning(
-                "cannot hold a stopped robot's place",
-                extra={"robot": view.id, "resource": resource, "detail": str(exc)},
-            )
+        self._hold_place(view, resource)  # where it stands, whatever was planned there
         self._out.commands.append(
             pb.RobotCommand(
                 robot_id=view.id,

@@ -78,6 +78,7 @@ class HapConfig:
     refresh_ms: int = 5_000  # windows cover 15 s ahead: refreshing every 5 s keeps them ahead
     stop_timeout_ms: int = 3_000
     retry_ms: int = 3_000
+    max_retry_ms: int = 24_000  # the longest back-off after failed attempts in a row
     hir_cooldown_ms: int = 2_000  # ignore further deviation reports this long after a reaction
     period_ms: int = 100  # the simulator's cycle (how fresh a "current" HIR report is)
     hir_retries: int = 2  # then the stopped worker resumes (robots' safety stops take over)
@@ -109,6 +110,7 @@ class HumanTrack:
     stopped_by_hir: bool = False
     hir_retries: int = 0  # reactions retried for the same deviation while the worker stood
     followed_at_ms: int = -(10**9)  # when the worker was last given a plan
+    failures: int = 0  # planning attempts failed in a row (see HumanAwarePlanner._backoff)
 
 
 @dataclass
@@ -499,7 +501,7 @@ class HumanAwarePlanner:
                 pb.REPLAN_CAUSE_FAILED_RETRY,
                 "no walking path to the task",
             )
-            track.phase, track.retry_at_ms = "waiting", self.now_ms + self.config.retry_ms
+            track.phase, track.retry_at_ms = "waiting", self.now_ms + self._backoff(track)
             return
         reply = self._call(
             pb.FleetRequest(
@@ -524,7 +526,7 @@ class HumanAwarePlanner:
             pb.REPLAN_CAUSE_FAILED_RETRY,
             f"evasion failed for {', '.join(reply.failed)}",
         )
-        track.phase, track.retry_at_ms = "waiting", self.now_ms + self.config.retry_ms
+        track.phase, track.retry_at_ms = "waiting", self.now_ms + self._backoff(track)
 
     def _evade_for_segment(
         self, track: HumanTrack, start: str, goal: str, allowed: set[str], cause: int
@@ -556,6 +558,15 @@ class HumanAwarePlanner:
         track.phase, track.retry_at_ms = "stopped", self.now_ms + self.config.retry_ms
         track.stopped_by_hir = True
 
+    def _backoff(self, track: HumanTrack) -> int:
+        """How long a worker whose planning failed waits before the next attempt: the retry
+        time, doubled with every failure in a row up to ``max_retry_ms``. Every attempt
+        interrupts the robots, so retrying a hopeless plan every few seconds would keep the
+        whole fleet standing; backing off lets the robots move on (and often clear the way)."""
+        track.failures += 1
+        config = self.config
+        return min(config.retry_ms * 2 ** (track.failures - 1), config.max_retry_ms)
+
     def _follow(self, track: HumanTrack, path: list[str], cause: int, detail: str) -> None:
         self._plans += 1
         track.plan_id = f"{track.id}-hap-{self._plans}"
@@ -575,7 +586,7 @@ class HumanAwarePlanner:
         if track.activity == pb.HUMAN_ACTIVITY_STOPPED:
             # A worker who ignores the plan (deviating elsewhere) must not stay frozen.
             self._instruct(track, pb.INSTRUCTION_KIND_RESUME, cause, "go on")
-        track.stopped_by_hir, track.hir_retries = False, 0
+        track.stopped_by_hir, track.hir_retries, track.failures = False, 0, 0
         track.followed_at_ms = self.now_ms
         self._instruct(
             track,

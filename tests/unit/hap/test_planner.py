@@ -11,6 +11,7 @@ from services.hap.planner import (
     HapConfig,
     HumanAwarePlanner,
     HumanGeometry,
+    HumanTrack,
     longest_common_segment,
     velocity_windows,
 )
@@ -209,3 +210,11 @@ def test_a_worker_left_without_a_plan_is_planned_again():
     again = [i for i in stack.instructions if i.kind == pb.INSTRUCTION_KIND_FOLLOW]
     assert len(again) > len(follows), "the waiting worker got a new plan"
     assert stack.world.humans[human].activity != pb.HUMAN_ACTIVITY_WAITING
+
+
+def test_failed_attempts_back_off_so_the_robots_can_move_in_between():
+    layout = load_layout("default")
+    hap = HumanAwarePlanner(layout, DirectFleet(None, None), HapConfig())  # type: ignore[arg-type]
+    track = HumanTrack("w1")
+    waits = [hap._backoff(track) for _ in range(6)]
+    assert waits == [3_000, 6_000, 12_000, 24_000, 24_000, 24_000]
