@@ -301,6 +301,7 @@ class HumanAwarePlanner:
         self.robots: dict[str, pb.RobotState] = {}
         self.now_ms = 0
         self.fleet_failures = 0
+        self.hir_unavailable = False  # set by the service while no hir instance is alive
         self._plans = 0
         self._requests = 0
         self._events = 0
@@ -335,9 +336,14 @@ class HumanAwarePlanner:
             track.phase = "idle"
         track.pending_cause = pb.REPLAN_CAUSE_HUMAN_PLAN
 
+    @property
+    def mode(self) -> Mode:
+        """The mode in effect: the configured one, or ``nhir`` while HIR is unavailable."""
+        return "nhir" if self.hir_unavailable else self.config.mode
+
     def on_hir(self, report: pb.HirReport) -> None:
         """React to an intention-recognition report (ignored in ``nhir`` mode)."""
-        if self.config.mode == "nhir":
+        if self.mode == "nhir":
             return
         track = self.humans.get(report.human_id)
         if track is None:
@@ -715,7 +721,7 @@ class HumanAwarePlanner:
                         instruction=kind,  # type: ignore[arg-type]
                         plan_id=plan.plan_id if plan else "",
                         detail=detail,
-                        mode=self.config.mode,
+                        mode=self.mode,
                     )
                 ),
             )

@@ -5,6 +5,12 @@ states, new assignments and HIR reports published before the tick, runs one plan
 (which asks the fleet manager over ``@rpc/fleet``, request/reply with a timeout), publishes
 the workers' instructions and its ``human_replan`` events, then acknowledges the tick.
 
+Without ``hir`` (in ``shir`` / ``phir`` mode): ``hap`` watches the liveliness tokens of
+``hir``; while none is alive it plans as in ``nhir`` (reports cannot come) and says so with an
+``alert`` event (``ServiceAlert``, on ``events/alert``; the gateway shows it on ``/v1/events``
+and its dashboard); when ``hir`` is back it publishes the alert cleared and reacts to reports
+again.
+
 Failures, and who notices them: if ``fleet`` does not answer, the planner says it cannot plan
 and tells the worker to stop (it never guesses); if ``hap`` dies, robots keep their plans and
 the simulator (which watches ``hap``'s liveliness token first) tells every worker to stop; a
@@ -16,7 +22,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from services.common.bus import Bus, QoS
+from services.common.bus import Bus, Inbox, QoS
 from services.common.clock import LockstepParticipant
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -83,7 +89,14 @@ class HapLoop:
                 (keys.hir(), pb.HirReport),
             ],
         )
+        self._hir_tokens: set[str] = set()
+        self._hir_changes: Inbox[tuple[str, bool]] = Inbox()
+        if planner.config.mode != "nhir":
+            ctx.bus.watch_alive(
+                keys.alive("hir"), lambda key, alive: self._hir_changes.put((key, alive))
+            )
         ctx.health_counters = lambda: {
+            "hir_unavailable": int(planner.hir_unavailable),
             "humans": len(planner.humans),
             "fleet_failures": planner.fleet_failures,
             "human_replans": sum(t.replans for t in planner.humans.values()),
@@ -100,6 +113,7 @@ class HapLoop:
             if step is None:
                 continue
             tick, inputs = step
+            self._watch_hir(int(tick.sim_ms))
             reports: list[pb.HirReport] = []
             for item in inputs:
                 message = item.message
@@ -117,6 +131,31 @@ class HapLoop:
             self._publish(planner.step(int(tick.sim_ms)))
             self.participant.ack(tick)
         return 0
+
+    def _watch_hir(self, sim_ms: int) -> None:
+        """Fall back to ``nhir`` while no ``hir`` is alive, and raise / clear the alert."""
+        if self.planner.config.mode == "nhir":
+            return
+        for key, alive in self._hir_changes.drain():
+            if alive:
+                self._hir_tokens.add(key)
+            else:
+                self._hir_tokens.discard(key)
+        lost = not self._hir_tokens
+        if lost == self.planner.hir_unavailable:
+            return
+        self.planner.hir_unavailable = lost
+        mode = self.planner.config.mode
+        text = (
+            f"hir is gone: planning without intention recognition (nhir) instead of {mode}"
+            if lost
+            else f"hir is back: {mode} resumed"
+        )
+        (self.ctx.log.warning if lost else self.ctx.log.info)(text)
+        alert = pb.ServiceAlert(service="hap", dependency="hir", message=text, cleared=not lost)
+        self.ctx.bus.publish(
+            self.ctx.keys.events("alert"), pb.Event(sim_ms=sim_ms, alert=alert), QoS.EVENT
+        )
 
     def _rebuild(self) -> None:
         """A (re)started planner learns the workers and their tasks from the simulator."""

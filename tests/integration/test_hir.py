@@ -6,6 +6,7 @@ import dataclasses
 import itertools
 import json
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -141,3 +142,46 @@ def test_phir_avoids_encounters_that_nhir_has(router, tmp_path):
     ), "the deviating worker got a new plan"
     assert robot_entries(phir_lines) == [], "no robot drove into the worker's safety region 1"
     assert nhir["encounters"] > phir["encounters"], "nhir has safety stops that phir avoids"
+
+
+@pytest.mark.timeout(120)
+def test_hap_falls_back_to_nhir_while_hir_is_gone_and_says_so(router, site, tmp_path):
+    from services.common.bus import Bus, Inbox, open_session, zenoh_config
+    from services.common.keys import Keys
+    from services.common.pb.aisle.v1 import aisle_pb2 as pb
+    from services.common.settings import ServiceSettings
+
+    def hir():
+        return spawn(aisle_cmd("hir", "--connect", router, "--site", site, "--hir-mode", "phir"))
+
+    session = open_session(zenoh_config(ServiceSettings(site=site, connect=[router])))
+    try:
+        bus = Bus(session, Keys(site))
+        alerts: Inbox = Inbox()
+        bus.subscribe(bus.keys.events("alert"), pb.Event, alerts.put)
+        procs = [
+            spawn(aisle_cmd("fleet", "--connect", router, "--site", site)),
+            spawn(aisle_cmd("hap", "--connect", router, "--site", site, "--hir-mode", "phir")),
+            spawn(aisle_cmd("sim", "--connect", router, "--site", site, "--speed", "2")),
+        ]
+        first = hir()
+        try:
+            time.sleep(4.0)
+            assert alerts.drain() == [], "no alert while hir runs"
+            first.kill()
+            gone = alerts.get(timeout=15.0)
+            assert gone is not None, "hap raised an alert when hir died"
+            assert gone.message.alert.dependency == "hir" and not gone.message.alert.cleared
+            assert "nhir" in gone.message.alert.message
+            second = hir()
+            try:
+                back = alerts.get(timeout=15.0)
+                assert back is not None and back.message.alert.cleared, "cleared when hir is back"
+            finally:
+                stop(second)
+        finally:
+            stop(first)
+            for proc in procs:
+                stop(proc)
+    finally:
+        session.close()

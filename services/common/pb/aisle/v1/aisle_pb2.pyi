@@ -668,7 +668,7 @@ class PlanRejected(_message.Message):
     def __init__(self, plan_id: _Optional[str] = ..., robot_id: _Optional[str] = ..., reason: _Optional[str] = ...) -> None: ...
 
 class Event(_message.Message):
-    __slots__ = ("seq", "sim_ms", "rack_delivered", "human_task_done", "encounter", "collision", "rack_violation", "safety_stop", "replan", "plan_rejected", "robot_delay", "human_replan")
+    __slots__ = ("seq", "sim_ms", "rack_delivered", "human_task_done", "encounter", "collision", "rack_violation", "safety_stop", "replan", "plan_rejected", "robot_delay", "human_replan", "alert")
     SEQ_FIELD_NUMBER: _ClassVar[int]
     SIM_MS_FIELD_NUMBER: _ClassVar[int]
     RACK_DELIVERED_FIELD_NUMBER: _ClassVar[int]
@@ -681,6 +681,7 @@ class Event(_message.Message):
     PLAN_REJECTED_FIELD_NUMBER: _ClassVar[int]
     ROBOT_DELAY_FIELD_NUMBER: _ClassVar[int]
     HUMAN_REPLAN_FIELD_NUMBER: _ClassVar[int]
+    ALERT_FIELD_NUMBER: _ClassVar[int]
     seq: int
     sim_ms: int
     rack_delivered: RackDelivered
@@ -693,7 +694,20 @@ class Event(_message.Message):
     plan_rejected: PlanRejected
     robot_delay: RobotDelay
     human_replan: HumanReplan
-    def __init__(self, seq: _Optional[int] = ..., sim_ms: _Optional[int] = ..., rack_delivered: _Optional[_Union[RackDelivered, _Mapping]] = ..., human_task_done: _Optional[_Union[HumanTaskDone, _Mapping]] = ..., encounter: _Optional[_Union[Encounter, _Mapping]] = ..., collision: _Optional[_Union[Collision, _Mapping]] = ..., rack_violation: _Optional[_Union[RackViolation, _Mapping]] = ..., safety_stop: _Optional[_Union[SafetyStop, _Mapping]] = ..., replan: _Optional[_Union[Replan, _Mapping]] = ..., plan_rejected: _Optional[_Union[PlanRejected, _Mapping]] = ..., robot_delay: _Optional[_Union[RobotDelay, _Mapping]] = ..., human_replan: _Optional[_Union[HumanReplan, _Mapping]] = ...) -> None: ...
+    alert: ServiceAlert
+    def __init__(self, seq: _Optional[int] = ..., sim_ms: _Optional[int] = ..., rack_delivered: _Optional[_Union[RackDelivered, _Mapping]] = ..., human_task_done: _Optional[_Union[HumanTaskDone, _Mapping]] = ..., encounter: _Optional[_Union[Encounter, _Mapping]] = ..., collision: _Optional[_Union[Collision, _Mapping]] = ..., rack_violation: _Optional[_Union[RackViolation, _Mapping]] = ..., safety_stop: _Optional[_Union[SafetyStop, _Mapping]] = ..., replan: _Optional[_Union[Replan, _Mapping]] = ..., plan_rejected: _Optional[_Union[PlanRejected, _Mapping]] = ..., robot_delay: _Optional[_Union[RobotDelay, _Mapping]] = ..., human_replan: _Optional[_Union[HumanReplan, _Mapping]] = ..., alert: _Optional[_Union[ServiceAlert, _Mapping]] = ...) -> None: ...
+
+class ServiceAlert(_message.Message):
+    __slots__ = ("service", "dependency", "message", "cleared")
+    SERVICE_FIELD_NUMBER: _ClassVar[int]
+    DEPENDENCY_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    CLEARED_FIELD_NUMBER: _ClassVar[int]
+    service: str
+    dependency: str
+    message: str
+    cleared: bool
+    def __init__(self, service: _Optional[str] = ..., dependency: _Optional[str] = ..., message: _Optional[str] = ..., cleared: _Optional[bool] = ...) -> None: ...
 
 class HumanReplan(_message.Message):
     __slots__ = ("human_id", "cause", "instruction", "plan_id", "detail", "mode")
