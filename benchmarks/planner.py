@@ -1,13 +1,13 @@
 """Per-agent planning time of the fleet planner, against a plain space-time A* baseline.
 
-**Instances** (fixed seed): on the shipped ``default`` layout, 10, 50 and 100 agents are
+**Instances** (fixed seed): on the shipped ``default`` layout, 10, 50 and 200 agents are
 reserved one after the other (prioritised planning, no repair) from random distinct start
 nodes to random distinct goals, starting at random times in the first 30 s and holding their
 goals for the default 10 s. Then 40 *probe* agents (random start free at its start time,
 random goal) are planned against those reservations without being reserved. The same on the
 MovingAI map ``warehouse-10-20-10-2-1`` (imported with
-:func:`~services.common.importers.import_movingai`; skipped if the file is missing) with 100
-agents from its ``random-1`` scenario and 20 probes.
+:func:`~services.common.importers.import_movingai`; skipped if the file is missing) with 200
+and 800 agents from its ``random-1`` scenario and 40 probes.
 
 **Measured per probe**: ``plan_ms``, the whole :meth:`ReservationTable.plan` (route search,
 kinematic timing, fallbacks, the reservation-free optimum); ``route_ms``, the route search
@@ -15,19 +15,29 @@ alone (FTW-A*, :func:`~services.fleet.planner.ftw_astar`, lanes at 0.8 x top spe
 The per-goal distance table behind both heuristics is built before the clock starts (it is
 cached per goal in service) and reported as ``heuristic_ms``.
 
+**Noise.** The benchmark runs on shared machines, so each probe is planned ``REPEATS`` times
+from exactly the same state (the table's window cache restored, the reservation-free optimum
+cache emptied, so every run does the same work) and ``plan_ms`` keeps the fastest run;
+``plan_ms_first`` is the first run alone, ``plan_cpu_ms`` the process CPU time of the fastest
+(what the planner itself spent, however busy the machine). A full garbage collection is done
+once between reserving the agents and the probes (outside the clock), so a probe does not pay
+for the collection the reservations' garbage would trigger (the collector stays on).
+
 **Baseline in the same run**: plain space-time A* on the time-expanded graph (states
 ``(node, t)``, wait 100 ms or drive a lane), same lane times, same heuristic, same reservation
-checks (:meth:`ResourceTimelines.is_free`), capped at 300k expansions. ``speedup`` is the
-baseline's time over the route search's (median, and over the sum of all probes); both find
-the same arrival up to the baseline's 100 ms waiting grid (``same_arrival`` counts probes where
-they agree within it).
+checks (:meth:`ResourceTimelines.is_free`), capped at 300k expansions, on every probe of the
+default layout and the first ``MOVINGAI_BASELINE_PROBES`` MovingAI ones (seconds per probe
+with 800 agents). ``speedup`` is the baseline's time over the route search's on those probes
+(median, and over their sum); both find the same arrival up to the baseline's 100 ms waiting
+grid (``same_arrival`` counts probes where they agree within it).
 
 Run: ``python -m benchmarks planner`` (or ``python -m benchmarks.planner``); writes
-``benchmarks/results/planner.json``. About a minute.
+``benchmarks/results/planner.json``. About five minutes, mostly the baseline.
 """
 
 from __future__ import annotations
 
+import gc
 import heapq
 import random
 import statistics
@@ -56,7 +66,9 @@ MOVINGAI_MAP = Path(
     "/work/shared/data/movingai_mapf/warehouse-10-20-10-2-1/warehouse-10-20-10-2-1.map"
 )
 MOVINGAI_SIZES = (200, 800)
-MOVINGAI_PROBES = 20
+MOVINGAI_PROBES = 40
+MOVINGAI_BASELINE_PROBES = 20
+REPEATS = 3
 ROUTE_SPEED = 0.8
 START_WINDOW_MS = 30_000
 BASELINE_WAIT_MS = 100
@@ -151,24 +163,54 @@ def probe_requests(
     return requests
 
 
-def measure(table: ReservationTable, requests: list[PlanRequest]) -> dict[str, Any]:
-    """Time the planner, its route search and the space-time baseline on every probe."""
+def time_plan(
+    table: ReservationTable, request: PlanRequest
+) -> tuple[list[float], list[float], Any]:
+    """Plan ``request`` ``REPEATS`` times from the same table state; returns the wall-clock
+    and the CPU times (ms) of the runs and the plan (or the :class:`NoPlan`) of the first."""
+    windows = table.timelines.window_cache()
+    saved = dict(windows)
+    wall: list[float] = []
+    cpu: list[float] = []
+    outcome: Any = None
+    for _ in range(REPEATS):
+        windows.clear()
+        windows.update(saved)
+        table._free.clear()  # the reservation-free optimum is computed in every run
+        started, started_cpu = time.perf_counter(), time.process_time()
+        try:
+            result: Any = table.plan(request)
+        except NoPlan as exc:
+            result = exc
+        cpu.append((time.process_time() - started_cpu) * 1000)
+        wall.append((time.perf_counter() - started) * 1000)
+        outcome = result if outcome is None else outcome
+    return wall, cpu, outcome
+
+
+def measure(
+    table: ReservationTable, requests: list[PlanRequest], baseline_probes: int
+) -> dict[str, Any]:
+    """Time the planner and its route search on every probe, the space-time baseline on the
+    first ``baseline_probes``."""
     model = table.model
     lane_times = model.lane_times(ROUTE_SPEED)
-    plan_ms, route_ms, base_ms, heur_ms = [], [], [], []
+    plan_ms, first_ms, cpu_ms, route_ms, base_ms, heur_ms = [], [], [], [], [], []
     route_exp, base_exp, cost_ratio = [], [], []
     same = capped = failed = 0
-    for request in requests:
+    gc.collect()
+    for k, request in enumerate(requests):
         started = time.perf_counter()
         model.distances(request.goal)
         heur_ms.append((time.perf_counter() - started) * 1000)
-        started = time.perf_counter()
-        try:
-            plan = table.plan(request)
-            cost_ratio.append(plan.cost_ms / max(1, plan.free_optimum_ms))
-        except NoPlan:
+        times, cpu, plan = time_plan(table, request)
+        plan_ms.append(min(times))
+        first_ms.append(times[0])
+        cpu_ms.append(min(cpu))
+        if isinstance(plan, NoPlan):
             failed += 1
-        plan_ms.append((time.perf_counter() - started) * 1000)
+        else:
+            cost_ratio.append(plan.cost_ms / max(1, plan.free_optimum_ms))
         started = time.perf_counter()
         try:
             route = ftw_astar(model, lane_times, table.windows(request), table.query(request))
@@ -177,6 +219,8 @@ def measure(table: ReservationTable, requests: list[PlanRequest]) -> dict[str, A
         except NoPlan:
             arrival = None
         route_ms.append((time.perf_counter() - started) * 1000)
+        if k >= baseline_probes:
+            continue
         started = time.perf_counter()
         baseline, expansions = space_time_astar(table, lane_times, request)
         base_ms.append((time.perf_counter() - started) * 1000)
@@ -186,15 +230,20 @@ def measure(table: ReservationTable, requests: list[PlanRequest]) -> dict[str, A
             same += arrival is None and baseline is None
         else:
             same += arrival <= baseline <= arrival + BASELINE_WAIT_MS
+    compared = route_ms[: len(base_ms)]
     return {
         "probes": len(requests),
+        "baseline_probes": len(base_ms),
+        "repeats": REPEATS,
         "plan_failed": failed,
         "plan_ms": _quantiles(plan_ms),
+        "plan_ms_first": _quantiles(first_ms),
+        "plan_cpu_ms": _quantiles(cpu_ms),
         "route_ms": _quantiles(route_ms),
         "baseline_ms": _quantiles(base_ms),
         "heuristic_ms": _quantiles(heur_ms),
-        "speedup_p50": round(statistics.median(base_ms) / statistics.median(route_ms), 1),
-        "speedup_total": round(sum(base_ms) / sum(route_ms), 1),
+        "speedup_p50": round(statistics.median(base_ms) / statistics.median(compared), 1),
+        "speedup_total": round(sum(base_ms) / sum(compared), 1),
         "route_expansions_p50": statistics.median(route_exp) if route_exp else None,
         "baseline_expansions_p50": statistics.median(base_exp),
         "baseline_capped": capped,
@@ -206,7 +255,7 @@ def measure(table: ReservationTable, requests: list[PlanRequest]) -> dict[str, A
 
 
 def default_runs(layout: Layout) -> dict[str, Any]:
-    """The 10 / 50 / 100-agent runs on ``layout``."""
+    """The 10 / 50 / 200-agent runs on ``layout``."""
     graph = ResourceGraph.from_layout(layout)
     model = MotionModel(graph)
     nodes = sorted(layout.nodes)
@@ -216,7 +265,9 @@ def default_runs(layout: Layout) -> dict[str, Any]:
         table = ReservationTable(graph, model=model)
         picks = rng.sample(nodes, 2 * size)
         reserved = reserve_agents(table, list(zip(picks[:size], picks[size:], strict=True)), rng)
-        runs[str(size)] = reserved | measure(table, probe_requests(table, nodes, PROBES, rng))
+        runs[str(size)] = reserved | measure(
+            table, probe_requests(table, nodes, PROBES, rng), PROBES
+        )
         print(f"default, {size} agents: {_line(runs[str(size)])}", flush=True)
     return runs
 
@@ -265,7 +316,7 @@ def movingai_run(size: int) -> dict[str, Any]:
         "lanes": len(layout.lanes),
         "setup_s": round(setup_s, 1),
         **reserved,
-        **measure(table, probes),
+        **measure(table, probes, MOVINGAI_BASELINE_PROBES),
     }
     print(f"{MOVINGAI_MAP.stem}, {size} agents: {_line(result)}", flush=True)
     return result
@@ -298,6 +349,7 @@ def main() -> dict[str, Any]:
         "summary": summary,
         "latency_ms": {k: r["plan_ms"] for k, r in measured.items()},
         "baseline_latency_ms": {k: r["baseline_ms"] for k, r in measured.items()},
+        "cpu_latency_ms": {k: r["plan_cpu_ms"] for k, r in measured.items()},
         "targets": {
             "p95_ms_at_50": [runs["50"]["plan_ms"]["p95"], 5.0],
             "p95_ms_at_800": [large["800"]["plan_ms"]["p95"], 50.0]

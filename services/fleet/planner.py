@@ -61,6 +61,7 @@ _MAX_LEVELS = 8
 _DEADLINE_CHECK_EVERY = 256
 _ACTIONS = (pb.STEP_ACTION_HOLD, pb.STEP_ACTION_LIFT, pb.STEP_ACTION_SET_DOWN)
 _FREE_CACHE_SIZE = 4096
+_STOP_CACHE_SIZE = 65536
 _VIRTUAL = FOREVER + 1  # window key of the virtual origin of a plan starting mid-lane
 _RETIME_SLACK_MS = 3000  # a timed route this much later than its route search predicted: try more
 
@@ -70,8 +71,16 @@ Transition = tuple[int, int, bool, bool, bool]
 """A lane traversal: (speed level at the far node, duration ms, exceeds the slow speed,
 needs the robot exactly on its profile, leaves it exactly on its profile)."""
 
+_Around = tuple[
+    tuple[Windows, Windows], tuple[Windows, Windows], tuple[tuple[Transition, ...], ...]
+]
+"""Timing search, per route position: lane windows, next node windows, allowed transitions."""
+
 Spans = Mapping[str, Sequence[tuple[int, int]]]
 """Time spans ``[start, end)`` in ms per resource."""
+
+_Move = tuple[str, str, tuple[tuple[int, bool], ...], tuple[tuple[int, bool], ...]]
+"""A route-search move: next node, lane, the lane's options, its fastest option alone."""
 
 
 class NoPlan(AisleError):
@@ -261,6 +270,9 @@ class LaneTimes:
     speed_factor: float | None
     options: dict[str, tuple[tuple[int, bool], ...]]
     ms_per_m: float
+    single: dict[str, tuple[tuple[int, bool], ...]] = field(default_factory=dict)
+    """Per lane, its fastest option alone (for lanes without slow zones) as
+    ``((duration, False),)``: outside a slow zone every option's windows are the same."""
 
 
 class MotionModel:
@@ -301,6 +313,12 @@ class MotionModel:
             neighbors[b].append((a, lane))
         self.neighbors = {n: tuple(v) for n, v in neighbors.items()}
         self._lane_times: dict[float | None, LaneTimes] = {}
+        self._adjacency: dict[float | None, dict[str, tuple[_Move, ...]]] = {}
+        self._stop_rows: dict[float, tuple[tuple[int, ...], tuple[bool, ...]]] = {}
+        # Keyed by id() of a table in ``moves``, which lives as long as the model.
+        self._allowed: dict[
+            tuple[int, tuple[bool, ...], int | None], tuple[tuple[Transition, ...], ...]
+        ] = {}
         self._distances: dict[str, dict[str, float]] = {}
 
     def _ms(self, seconds: float) -> int:
@@ -318,7 +336,23 @@ class MotionModel:
                 lane: self._options(speed_factor, length) for lane, length in self.lengths.items()
             }
             rate = min((options[lane][0][0] / self.lengths[lane] for lane in options), default=0)
-            found = self._lane_times[speed_factor] = LaneTimes(speed_factor, options, rate)
+            single = {lane: ((choices[0][0], False),) for lane, choices in options.items()}
+            found = LaneTimes(speed_factor, options, rate, single)
+            self._lane_times[speed_factor] = found
+        return found
+
+    def adjacency(self, lane_times: LaneTimes) -> dict[str, tuple[_Move, ...]]:
+        """Per node, its moves ``(next node, lane, lane options, fastest option alone)`` under
+        ``lane_times`` (one of :meth:`lane_times`; cached)."""
+        found = self._adjacency.get(lane_times.speed_factor)
+        if found is None or self._lane_times.get(lane_times.speed_factor) is not lane_times:
+            options, single = lane_times.options, lane_times.single
+            found = {
+                node: tuple((nxt, lane, options[lane], single[lane]) for nxt, lane in moves)
+                for node, moves in self.neighbors.items()
+            }
+            if self._lane_times.get(lane_times.speed_factor) is lane_times:
+                self._adjacency[lane_times.speed_factor] = found
         return found
 
     def _options(self, speed_factor: float | None, length: float) -> tuple[tuple[int, bool], ...]:
@@ -362,6 +396,36 @@ class MotionModel:
             table.append(tuple(sorted(options, key=lambda t: (t[1], t[0]))))
         return tuple(table)
 
+    def allowed_moves(
+        self, lane: str, stoppable: Sequence[bool], crawl: int | None
+    ) -> tuple[tuple[Transition, ...], ...]:
+        """``moves[lane]`` without the transitions to a level the robot cannot stop from in
+        time (``stoppable``) or to the level ``crawl`` (cached)."""
+        table = self.moves[lane]
+        key = (id(table), tuple(stoppable), crawl)
+        found = self._allowed.get(key)
+        if found is None:
+            found = tuple(
+                tuple(t for t in row if stoppable[t[0]] and t[0] != crawl) for row in table
+            )
+            self._allowed[key] = found
+        return found
+
+    def stop_row(self, remaining: float) -> tuple[tuple[int, ...], tuple[bool, ...]]:
+        """For ``remaining`` metres to go: per speed level, the least time (ms) to come to rest
+        having covered them, and whether the robot can still stop within them (cached)."""
+        found = self._stop_rows.get(remaining)
+        if found is None:
+            limits = self.limits
+            found = (
+                tuple(int(stop_time_s(v, remaining, limits) * 1000) for v in self.levels),
+                tuple(v * v / (2 * limits.decel) <= remaining + 1e-6 for v in self.levels),
+            )
+            if len(self._stop_rows) >= _STOP_CACHE_SIZE:
+                self._stop_rows.clear()
+            self._stop_rows[remaining] = found
+        return found
+
     def distances(self, goal: str) -> dict[str, float]:
         """Graph distance in metres from every node that can reach ``goal`` (cached)."""
         found = self._distances.get(goal)
@@ -388,6 +452,11 @@ class MotionModel:
 # --------------------------------------------------------------------------- searches
 
 
+_FREE_WINDOWS: dict[str, Windows] = {}
+"""Every resource's windows with no reservations (:data:`ALWAYS_FREE`), filled as searches
+look resources up."""
+
+
 class WindowSource:
     """Free windows of resources for one search, cached for its duration.
 
@@ -402,9 +471,25 @@ class WindowSource:
         """The usable free windows of ``resource``."""
         return ALWAYS_FREE
 
+    def shared_cache(self) -> dict[str, Windows]:
+        """A dict a search may use to cache ``get(resource, False)`` by resource (it may be
+        shared between searches, so only ever store what ``get`` returned)."""
+        return {}
+
+
+class _NoReservations(WindowSource):
+    """No reservations at all, with one cache for every search."""
+
+    def shared_cache(self) -> dict[str, Windows]:
+        """A cache shared by every search: all its windows are :data:`ALWAYS_FREE`."""
+        return _FREE_WINDOWS
+
 
 class _TableWindows(WindowSource):
-    """Windows from a table's timelines, ignoring some owners, with per-request extras."""
+    """Windows from a table's timelines, ignoring some owners, with per-request extras.
+
+    Resources the request changes (held by an ignored owner, or with a request block) get
+    their own windows, cached here; every other resource's are the table's shared ones."""
 
     def __init__(
         self, store: ResourceTimelines, ignore: Collection[str], blocks: Spans, slow: Spans
@@ -412,18 +497,26 @@ class _TableWindows(WindowSource):
         self._store = store
         self._ignore = ignore
         self._own = store.resources_of(ignore)
+        self._special = self._own | set(blocks)
         self._blocks = blocks
         self._slow = slow
         self.slowed = frozenset(slow) | store.resources_with(Kind.SLOW)
         self._plain: dict[str, Windows] = {}
         self._fast: dict[str, Windows] = {}
+        self._shared = store.free_windows
+
+    def shared_cache(self) -> dict[str, Windows]:
+        """The table's own window cache when this request changes no resource's windows."""
+        return {} if self._special else self._store.window_cache()
 
     def get(self, resource: str, fast: bool) -> Windows:
         """The usable free windows of ``resource`` (slow zones busy when ``fast``)."""
+        fast = fast and resource in self.slowed
+        if not fast and resource not in self._special:
+            return self._shared(resource)
         cache = self._fast if fast else self._plain
         found = cache.get(resource)
         if found is None:
-            fast = fast and resource in self.slowed
             extra = list(self._blocks.get(resource, ()))
             if fast:
                 extra += self._slow.get(resource, ())
@@ -434,6 +527,9 @@ class _TableWindows(WindowSource):
                 include_slow=fast,
             )
         return found
+
+
+_NO_RESERVATIONS = _NoReservations()
 
 
 @dataclass(frozen=True, slots=True)
@@ -476,28 +572,6 @@ class Route:
         return self.arrive_ms[-1]
 
 
-class _Budget:
-    """Counts expansions against a request's limits; raises :class:`NoPlan` when spent."""
-
-    __slots__ = ("count", "query")
-
-    def __init__(self, query: Query) -> None:
-        self.query = query
-        self.count = 0
-
-    def spend(self) -> None:
-        self.count += 1
-        query = self.query
-        if self.count > query.max_expansions:
-            raise NoPlan(query.owner, "expansion budget exhausted", self.count)
-        if (
-            query.deadline is not None
-            and self.count % _DEADLINE_CHECK_EVERY == 0
-            and time.perf_counter() > query.deadline
-        ):
-            raise NoPlan(query.owner, "time budget exhausted", self.count)
-
-
 def _start_window(source: WindowSource, query: Query) -> tuple[int, int]:
     """The start node's window holding ``[start_ms, ready_ms)``: (start, last)."""
     starts, lasts = source.get(query.start, False)
@@ -526,81 +600,104 @@ def ftw_astar(
     """
     dist = model.distances(query.goal)
     rate = lane_times.ms_per_m
-    options = lane_times.options
     slowed, windows = source.slowed, source.get
+    adjacency = model.adjacency(lane_times)
     avoid, goal, dwell = query.avoid, query.goal, query.goal_dwell_ms
-    budget = _Budget(query)
-    first_moves: tuple[tuple[str, str], ...] | None = None
+    owner, max_expansions, deadline = query.owner, query.max_expansions, query.deadline
+    first_moves: tuple[_Move, ...] | None = None
     if query.heading_to is None:
         window, last = _start_window(source, query)
         start = query.start
     else:
         start, window, last = _origin(model, query), _VIRTUAL, query.start_ms
-        first_moves = ((query.heading_to, query.start),)
+        lane = query.start
+        first_moves = ((query.heading_to, lane, lane_times.options[lane], lane_times.single[lane]),)
     if start not in dist:
-        raise NoPlan(query.owner, f"goal {goal!r} is not reachable from {query.start!r}")
+        raise NoPlan(owner, f"goal {goal!r} is not reachable from {query.start!r}")
+    # Window caches for this search: the table's shared cache where the request changes
+    # nothing, so most lookups are one dict access and no call.
+    plain = source.shared_cache()
+    fast_windows: dict[str, Windows] = {}
     key0 = (start, window)
-    best = {key0: query.start_ms}
-    parent: dict[tuple[str, int], tuple[tuple[str, int], str, int]] = {}
-    closed: set[tuple[str, int]] = set()
-    counter = itertools.count()
-    f0 = query.start_ms + int(dist[start] * rate)
-    heap = [(f0, 0, next(counter), key0, query.start_ms, last, query.ready_ms)]
+    # state -> (earliest arrival, previous state, lane, departure from the previous state)
+    labels: dict[tuple[str, int], tuple[int, tuple[str, int] | None, str, int]] = {
+        key0: (query.start_ms, None, "", 0)
+    }
+    h0 = int(dist[start] * rate)
+    heap = [(query.start_ms + h0, h0, query.start_ms, key0, last, query.ready_ms)]
+    push, pop, bisect_left = heapq.heappush, heapq.heappop, bisect.bisect_left
+    expansions = 0
     while heap:
-        _, _, _, key, arrive, last, ready = heapq.heappop(heap)
-        if key in closed:
-            continue
-        closed.add(key)
-        node = key[0]
-        if node == goal and key[1] != _VIRTUAL and arrive + dwell <= last:
-            return _route_to(key, best, parent, budget.count)
-        budget.spend()
-        for nxt, lane in first_moves if key[1] == _VIRTUAL else model.neighbors[node]:
+        _, _, arrive, key, last, ready = pop(heap)
+        if arrive > labels[key][0]:
+            continue  # a better label of this state was pushed after this one
+        node = key[1] != _VIRTUAL and key[0]
+        if node == goal and arrive + dwell <= last:
+            return _route_to(key, labels, expansions)
+        expansions += 1
+        if expansions > max_expansions:
+            raise NoPlan(owner, "expansion budget exhausted", expansions)
+        if (
+            deadline is not None
+            and not expansions % _DEADLINE_CHECK_EVERY
+            and time.perf_counter() > deadline
+        ):
+            raise NoPlan(owner, "time budget exhausted", expansions)
+        moves = adjacency[node] if node else first_moves
+        for nxt, lane, options, single in moves:  # type: ignore[union-attr]
             d_next = dist.get(nxt)
-            if d_next is None or nxt in avoid or lane in avoid:
+            if d_next is None or (avoid and (nxt in avoid or lane in avoid)):
                 continue
-            h = int(d_next * rate)
-            n_starts, n_lasts = windows(nxt, False)
-            lane_options = options[lane]
-            if len(lane_options) > 1 and lane not in slowed:
-                lane_options = lane_options[:1]  # no slow zone: the fast way is the only one
-            for duration, fast in lane_options:
-                l_starts, l_lasts = windows(lane, fast)
-                i = bisect.bisect_left(l_lasts, ready + duration)
+            found = plain.get(nxt)
+            if found is None:
+                found = plain[nxt] = windows(nxt, False)
+            n_starts, n_lasts = found
+            h = -1
+            for duration, fast in options if lane in slowed else single:
+                cache = fast_windows if fast else plain
+                found = cache.get(lane)
+                if found is None:
+                    found = cache[lane] = windows(lane, fast)
+                l_starts, l_lasts = found
+                i = bisect_left(l_lasts, ready + duration)
                 while i < len(l_starts) and l_starts[i] <= last:
-                    t_lo = max(ready, l_starts[i])
-                    t_hi = min(last, l_lasts[i] - duration)
+                    t_lo = l_starts[i] if l_starts[i] > ready else ready
+                    t_hi = l_lasts[i] - duration
+                    if t_hi > last:
+                        t_hi = last
                     i += 1
                     if t_lo > t_hi:
                         continue
-                    j = bisect.bisect_left(n_lasts, t_lo + duration)
-                    while j < len(n_starts) and n_starts[j] <= t_hi + duration:
-                        reach = max(t_lo + duration, n_starts[j])
-                        new = (nxt, n_starts[j])
-                        if reach < best.get(new, FOREVER) and new not in closed:
-                            best[new] = reach
-                            parent[new] = (key, lane, reach - duration)
-                            heapq.heappush(
-                                heap,
-                                (reach + h, -reach, next(counter), new, reach, n_lasts[j], reach),
-                            )
+                    reach_lo = t_lo + duration
+                    reach_hi = t_hi + duration
+                    j = bisect_left(n_lasts, reach_lo)
+                    while j < len(n_starts) and n_starts[j] <= reach_hi:
+                        n_start = n_starts[j]
+                        reach = reach_lo if reach_lo > n_start else n_start
+                        new = (nxt, n_start)
+                        old = labels.get(new)
+                        if old is None or reach < old[0]:
+                            labels[new] = (reach, key, lane, reach - duration)
+                            if h < 0:
+                                h = int(d_next * rate)
+                            push(heap, (reach + h, h, reach, new, n_lasts[j], reach))
                         j += 1
-    raise NoPlan(query.owner, "no route in the free time windows", budget.count)
+    raise NoPlan(owner, "no route in the free time windows", expansions)
 
 
 def _route_to(
     key: tuple[str, int],
-    best: dict[tuple[str, int], int],
-    parent: dict[tuple[str, int], tuple[tuple[str, int], str, int]],
+    labels: dict[tuple[str, int], tuple[int, tuple[str, int] | None, str, int]],
     expansions: int,
 ) -> Route:
-    nodes, lanes, arrive, depart = [key[0]], [], [best[key]], [best[key]]
-    while key in parent:
-        key, lane, leave = parent[key]
-        nodes.append(key[0])
+    reach, previous, lane, leave = labels[key]
+    nodes, lanes, arrive, depart = [key[0]], [], [reach], [reach]
+    while previous is not None:
+        nodes.append(previous[0])
         lanes.append(lane)
-        arrive.append(best[key])
         depart.append(leave)
+        reach, previous, lane, leave = labels[previous]
+        arrive.append(reach)
     return Route(
         nodes=tuple(reversed(nodes)),
         lanes=tuple(reversed(lanes)),
@@ -622,15 +719,24 @@ class _Label:
 
     __slots__ = ("alive", "duration", "exact", "hi", "index", "level", "lo", "parent", "ready")
 
-    def __init__(self, index: int, level: int, exact: bool, lo: int, hi: int) -> None:
+    def __init__(
+        self,
+        index: int,
+        level: int,
+        exact: bool,
+        lo: int,
+        hi: int,
+        parent: _Label | None = None,
+        duration: int = 0,
+    ) -> None:
         self.index = index
         self.level = level
         self.exact = exact
         self.lo = lo
         self.hi = hi
         self.ready = lo
-        self.parent: _Label | None = None
-        self.duration = 0
+        self.parent = parent
+        self.duration = duration
         self.alive = True
 
 
@@ -665,30 +771,23 @@ def retime(
     A* over ``(position, window, speed level)`` with interval labels (see :class:`_Label`);
     the heuristic is the 1-D rest-to-rest time over the remaining length.
     """
-    limits, levels, fast_level = model.limits, model.levels, model.fast_level
     last_index = len(nodes) - 1
     remaining = [0.0] * (last_index + 1)
     for i in range(last_index - 1, -1, -1):
         remaining[i] = remaining[i + 1] + model.lengths[lanes[i]]
-    rows: dict[int, tuple[int, ...]] = {}
-
-    def row(i: int) -> tuple[int, ...]:
-        found = rows.get(i)
-        if found is None:
-            found = rows[i] = tuple(
-                int(stop_time_s(v, remaining[i], limits) * 1000) for v in levels
-            )
-        return found
-
-    can_stop = [
-        [v * v / (2 * limits.decel) <= remaining[i] + 1e-6 for v in levels]
-        for i in range(last_index + 1)
-    ]
+    # Per position: the least time to stop from each level, and which levels can stop in time.
+    stops = [model.stop_row(r) for r in remaining]
     slowed = source.slowed
     crawl = model.crawl_level
     if crawl is not None and any(r in slowed for r in itertools.chain(nodes, lanes)):
         crawl = None  # the route has slow zones: crawling may be needed
-    budget = _Budget(query)
+    get, fast_level = source.get, model.fast_level
+    # Per position, filled when first expanded: the lane's and the next node's windows, each
+    # as (plain, fast) so a transition's flag indexes them, and the transitions per level
+    # that end at a speed the robot can still stop from.
+    around: list[_Around | None] = [None] * (last_index + 1)
+    owner, max_expansions, deadline = query.owner, query.max_expansions, query.deadline
+    expansions = 0
     standing: dict[tuple[int, int], _Label] = {}
     passing: dict[tuple[int, int, int, bool], list[_Label]] = {}
     if query.heading_to is None:
@@ -699,86 +798,94 @@ def retime(
     else:
         first = _Label(0, 0, True, query.start_ms, query.start_ms)
     counter = itertools.count()
-    heap = [(query.start_ms + row(0)[0], 0, next(counter), first)]
+    heap = [(query.start_ms + stops[0][0][0], 0, next(counter), first)]
+    push, pop, bisect_left = heapq.heappush, heapq.heappop, bisect.bisect_left
     dwell, slack = query.goal_dwell_ms, query.slack_ms
     while heap:
-        label = heapq.heappop(heap)[3]
+        label = pop(heap)[3]
         if not label.alive:
             continue
         i = label.index
-        if i == last_index and label.level == 0 and label.lo + dwell <= label.hi:
-            return _timed(label, nodes, lanes, dwell, budget.count)
         if i == last_index:
+            if label.level == 0 and label.lo + dwell <= label.hi:
+                return _timed(label, nodes, lanes, dwell, expansions)
             continue
-        budget.spend()
+        expansions += 1
+        if expansions > max_expansions:
+            raise NoPlan(owner, "expansion budget exhausted", expansions)
+        if (
+            deadline is not None
+            and not expansions % _DEADLINE_CHECK_EVERY
+            and time.perf_counter() > deadline
+        ):
+            raise NoPlan(owner, "time budget exhausted", expansions)
+        near = around[i]
+        if near is None:
+            lane, nxt = lanes[i], nodes[i + 1]
+            allowed = model.allowed_moves(lane, stops[i + 1][1], crawl)
+            if i == 0 and query.heading_to is not None:
+                # a robot caught mid-lane is timed from rest and stops at the lane's end
+                allowed = tuple(tuple(t for t in row if not t[0]) for row in allowed)
+            near = around[i] = (
+                (get(lane, False), get(lane, True)),
+                (get(nxt, False), get(nxt, True)),
+                allowed,
+            )
+        lane_windows, node_windows, allowed = near
+        next_row = stops[i + 1][0]
         dep_lo = label.ready if label.level == 0 else label.lo
         dep_hi = label.hi
-        lane, nxt = lanes[i], nodes[i + 1]
-        next_row = row(i + 1)
-        stoppable = can_stop[i + 1]
-        mid_lane = i == 0 and query.heading_to is not None
-        for level, duration, fast, needs_exact, exact in model.moves[lane][label.level]:
-            if not stoppable[level] or (needs_exact and not label.exact) or level == crawl:
+        on_profile = label.exact
+        index = i + 1
+        for level, duration, fast, needs_exact, exact in allowed[label.level]:
+            if needs_exact and not on_profile:
                 continue
-            if mid_lane and level:
-                continue  # a robot caught mid-lane is timed from rest and stops at the lane's end
-            l_starts, l_lasts = source.get(lane, fast)
-            n_starts, n_lasts = source.get(nxt, fast_level[level])
-            a = bisect.bisect_left(l_lasts, dep_lo + duration)
+            l_starts, l_lasts = lane_windows[fast]
+            n_starts, n_lasts = node_windows[fast_level[level]]
+            a = bisect_left(l_lasts, dep_lo + duration)
             while a < len(l_starts) and l_starts[a] <= dep_hi:
-                t_lo = max(dep_lo, l_starts[a])
-                t_hi = min(dep_hi, l_lasts[a] - duration)
+                t_lo = l_starts[a] if l_starts[a] > dep_lo else dep_lo
+                t_hi = l_lasts[a] - duration
+                if t_hi > dep_hi:
+                    t_hi = dep_hi
                 a += 1
                 if t_lo > t_hi:
                     continue
                 a_lo, a_hi = t_lo + duration, t_hi + duration
-                b = bisect.bisect_left(n_lasts, a_lo)
+                b = bisect_left(n_lasts, a_lo)
                 while b < len(n_starts) and n_starts[b] <= a_hi:
-                    lo = max(a_lo, n_starts[b])
-                    hi = n_lasts[b] if level == 0 else min(a_hi, n_lasts[b])
-                    new = _push_label(
-                        standing, passing, (i + 1, n_starts[b], level, exact), lo, hi, slack
-                    )
+                    n_start = n_starts[b]
+                    lo = a_lo if a_lo > n_start else n_start
                     b += 1
-                    if new is not None:
-                        new.parent, new.duration = label, duration
-                        heapq.heappush(heap, (lo + next_row[level], -lo, next(counter), new))
-    raise NoPlan(query.owner, "the route cannot be timed in the free windows", budget.count)
-
-
-def _push_label(
-    standing: dict[tuple[int, int], _Label],
-    passing: dict[tuple[int, int, int, bool], list[_Label]],
-    state: tuple[int, int, int, bool],
-    lo: int,
-    hi: int,
-    slack: int,
-) -> _Label | None:
-    """A label for ``state`` = (position, window, level, exact) unless an existing one
-    dominates it (retiring the ones it dominates)."""
-    index, window, level, exact = state
-    if level == 0:
-        old = standing.get((index, window))
-        if old is not None:
-            if old.lo <= lo:
-                return None
-            old.alive = False
-        new = standing[index, window] = _Label(index, 0, True, lo, hi)
-        return new
-    group = passing.setdefault(state, [])
-    for other in group:
-        if other.lo <= lo and other.hi + slack >= hi:
-            return None
-    kept = []
-    for other in group:
-        if lo <= other.lo and hi + slack >= other.hi:
-            other.alive = False
-        else:
-            kept.append(other)
-    new = _Label(index, level, exact, lo, hi)
-    kept.append(new)
-    group[:] = kept
-    return new
+                    if level == 0:
+                        old = standing.get((index, n_start))
+                        if old is not None:
+                            if old.lo <= lo:
+                                continue
+                            old.alive = False
+                        new = _Label(index, 0, True, lo, n_lasts[b - 1], label, duration)
+                        standing[index, n_start] = new
+                    else:
+                        hi = a_hi if a_hi < n_lasts[b - 1] else n_lasts[b - 1]
+                        # Interval dominance among the moving labels of this state.
+                        state = (index, n_start, level, exact)
+                        group = passing.get(state)
+                        if group is None:
+                            group = passing[state] = []
+                        else:
+                            if any(o.lo <= lo and o.hi + slack >= hi for o in group):
+                                continue
+                            kept = []
+                            for other in group:
+                                if lo <= other.lo and hi + slack >= other.hi:
+                                    other.alive = False
+                                else:
+                                    kept.append(other)
+                            group[:] = kept
+                        new = _Label(index, level, exact, lo, hi, label, duration)
+                        group.append(new)
+                    push(heap, (lo + next_row[level], -lo, next(counter), new))
+    raise NoPlan(owner, "the route cannot be timed in the free windows", expansions)
 
 
 def _timed(
@@ -886,7 +993,7 @@ class ReservationTable:
         self.timelines = ResourceTimelines(graph.conflicts, self.config.margin_ms)
         self.plans: dict[str, Plan] = {}
         self._action_ms = math.ceil(graph.layout.robot.lift_time_s * 1000)
-        self._free: dict[tuple[object, ...], tuple[int, tuple[Step, ...]]] = {}
+        self._free: dict[tuple[object, ...], tuple[int, Timed, Query]] = {}
 
     # planning ------------------------------------------------------------------------------
     def plan(self, request: PlanRequest) -> Plan:
@@ -898,21 +1005,26 @@ class ReservationTable:
     def free_optimum(self, request: PlanRequest) -> tuple[int, tuple[Step, ...]]:
         """The reservation-free travel time (ms) and steps of ``request``: no other robots,
         blocks or slow zones; ``avoid`` and the loaded-robot rule still apply."""
-        query = self.query(request)
+        arrival_ms, timed, free_query = self._free_timing(self.query(request))
+        steps = _steps(timed, free_query, request.start_action, request.goal_action)
+        shift = request.start_ms
+        return arrival_ms, tuple(
+            Step(s.resource, s.enter_ms + shift, s.exit_ms + shift, s.action) for s in steps
+        )
+
+    def _free_timing(self, query: Query) -> tuple[int, Timed, Query]:
+        """The reservation-free timing of ``query`` shifted to start at 0 (cached per request
+        shape): its travel time, the timing and the shifted query."""
         key = (query.start, query.heading_to, query.goal, query.ready_ms - query.start_ms)
         key += (query.goal_dwell_ms, query.avoid)
         found = self._free.get(key)
         if found is None:
             free_query = dataclasses.replace(query, start_ms=0, ready_ms=key[3], deadline=None)
-            timed = timed_route(self.model, WindowSource(), free_query, self.config.route_speeds)
-            steps = _steps(timed, free_query, request.start_action, request.goal_action)
+            timed = timed_route(self.model, _NO_RESERVATIONS, free_query, self.config.route_speeds)
             if len(self._free) >= _FREE_CACHE_SIZE:
                 self._free.clear()
-            found = self._free[key] = (timed.arrival_ms, tuple(steps))
-        shift = request.start_ms
-        return found[0], tuple(
-            Step(s.resource, s.enter_ms + shift, s.exit_ms + shift, s.action) for s in found[1]
-        )
+            found = self._free[key] = (timed.arrival_ms, timed, free_query)
+        return found
 
     def windows(self, request: PlanRequest) -> WindowSource:
         """The free windows ``request``'s robot sees: the table without its own intervals
@@ -926,7 +1038,7 @@ class ReservationTable:
 
     def _plan(self, request: PlanRequest, deadline: float | None) -> Plan:
         query = self.query(request, deadline)
-        free_ms, _ = self.free_optimum(request)
+        free_ms = self._free_timing(query)[0]
         timed = timed_route(self.model, self.windows(request), query, self.config.route_speeds)
         return Plan(
             owner=request.owner,

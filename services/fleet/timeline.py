@@ -56,6 +56,9 @@ class Kind(StrEnum):
 BUSY_KINDS = (Kind.PHYSICAL, Kind.CONFLICTING, Kind.BLOCK)
 """The timelines a robot must keep out of."""
 
+_KINDS = tuple(Kind)
+_CODES = {kind: code for code, kind in enumerate(_KINDS)}
+
 
 class Interval(NamedTuple):
     """An owner's half-open interval ``[start, end)`` in milliseconds."""
@@ -143,17 +146,27 @@ def usable_windows(intervals: Iterable[tuple[int, int]], margin_ms: int) -> Wind
     step entering at ``g0`` or later and leaving by ``g1 - margin_ms`` fits with its margin
     (with no margin, two meeting intervals leave room for a zero-length step between them).
     """
+    return _gaps(intervals, margin_ms)
+
+
+def _gaps(intervals: Iterable[tuple[int, int] | Interval], margin_ms: int) -> Windows:
+    """:func:`usable_windows` of sorted sequences whose first two items are start and end
+    (pairs, or :class:`Interval` s straight from a timeline)."""
     starts: list[int] = []
     lasts: list[int] = []
     cursor = -FOREVER
-    for start, end in intervals:
+    for interval in intervals:
+        start = interval[0]
         if start - margin_ms >= cursor:
             if starts and starts[-1] == cursor:  # after an empty interval at the cursor
-                lasts[-1] = max(lasts[-1], start - margin_ms)
+                if lasts[-1] < start - margin_ms:
+                    lasts[-1] = start - margin_ms
             else:
                 starts.append(cursor)
                 lasts.append(start - margin_ms)
-        cursor = max(cursor, end)
+        end = interval[1]
+        if end > cursor:
+            cursor = end
     if starts and starts[-1] == cursor:
         lasts[-1] = FOREVER
     else:
@@ -167,6 +180,9 @@ class ResourceTimelines:
 
     ``conflicts`` maps each resource to the resources it conflicts with (not itself), e.g.
     :attr:`services.common.resources.ResourceGraph.conflicts`.
+
+    Besides the per-kind timelines, every resource keeps one sorted list of all its busy
+    (physical, conflicting, block) intervals, so its windows are one pass over that list.
     """
 
     def __init__(
@@ -177,8 +193,12 @@ class ResourceTimelines:
         self.conflicts = conflicts
         self.margin_ms = margin_ms
         self._lines: dict[tuple[str, Kind], Timeline] = {}
-        self._entries: dict[str, list[Entry]] = defaultdict(list)
-        self._cache: dict[tuple[str, bool], Windows] = {}
+        self._busy: dict[str, list[Interval]] = {}
+        # owner -> [(resource, kind code, start, end)]: only ints and strings, so the garbage
+        # collector stops tracking them (a large table holds millions).
+        self._entries: dict[str, list[tuple[str, int, int, int]]] = defaultdict(list)
+        self._plain: dict[str, Windows] = {}
+        self._with_slow: dict[str, Windows] = {}
         self._used: dict[Kind, set[str]] = {kind: set() for kind in Kind}
 
     # writing -------------------------------------------------------------------------------
@@ -204,26 +224,37 @@ class ResourceTimelines:
     def remove_owner(self, owner: str) -> int:
         """Remove every interval of ``owner`` (all kinds); returns how many were removed."""
         entries = self._entries.pop(owner, [])
-        for resource, kind, interval in entries:
+        plain, with_slow = self._plain, self._with_slow
+        for resource, code, start, end in entries:
+            kind = _KINDS[code]
+            interval = Interval(start, end, owner)
             line = self._lines[resource, kind]
             line.remove(interval)
             if not len(line):
                 self._used[kind].discard(resource)
-            self._invalidate(resource)
+            if kind is not Kind.SLOW:
+                busy = self._busy[resource]
+                del busy[bisect.bisect_left(busy, interval)]
+                plain.pop(resource, None)
+            with_slow.pop(resource, None)
         return len(entries)
 
     def prune(self, before_ms: int) -> int:
         """Forget every interval that ends at or before ``before_ms``; returns the count."""
-        gone: set[tuple[str, Kind, Interval]] = set()
+        gone: set[tuple[str, str, int, int, int]] = set()
         for (resource, kind), line in self._lines.items():
             dropped = line.prune(before_ms)
             if dropped:
                 self._invalidate(resource)
                 if not len(line):
                     self._used[kind].discard(resource)
-                gone.update((resource, kind, iv) for iv in dropped)
+                code = _CODES[kind]
+                gone.update((iv.owner, resource, code, iv.start, iv.end) for iv in dropped)
+        for resource, busy in self._busy.items():
+            if busy and busy[0].start <= before_ms:
+                self._busy[resource] = [iv for iv in busy if iv.end > before_ms]
         for owner in list(self._entries):
-            kept = [e for e in self._entries[owner] if e not in gone]
+            kept = [e for e in self._entries[owner] if (owner, *e) not in gone]
             if kept:
                 self._entries[owner] = kept
             else:
@@ -236,17 +267,26 @@ class ResourceTimelines:
             line = self._lines[resource, kind] = Timeline()
         line.add(interval)
         self._used[kind].add(resource)
-        self._entries[interval.owner].append(Entry(resource, kind, interval))
-        self._invalidate(resource)
+        self._entries[interval.owner].append((resource, _CODES[kind], interval.start, interval.end))
+        if kind is not Kind.SLOW:
+            busy = self._busy.get(resource)
+            if busy is None:
+                busy = self._busy[resource] = []
+            bisect.insort(busy, interval)
+            self._plain.pop(resource, None)
+        self._with_slow.pop(resource, None)
 
     def _invalidate(self, resource: str) -> None:
-        self._cache.pop((resource, False), None)
-        self._cache.pop((resource, True), None)
+        self._plain.pop(resource, None)
+        self._with_slow.pop(resource, None)
 
     # reading -------------------------------------------------------------------------------
     def entries(self, owner: str) -> list[Entry]:
         """The intervals ``owner`` holds (a copy)."""
-        return list(self._entries.get(owner, ()))
+        return [
+            Entry(resource, _KINDS[code], Interval(start, end, owner))
+            for resource, code, start, end in self._entries.get(owner, ())
+        ]
 
     def owners(self) -> set[str]:
         """Every owner holding at least one interval."""
@@ -254,7 +294,7 @@ class ResourceTimelines:
 
     def resources_of(self, owners: Iterable[str]) -> set[str]:
         """The resources on which any of ``owners`` holds an interval."""
-        return {e.resource for owner in owners for e in self._entries.get(owner, ())}
+        return {e[0] for owner in owners for e in self._entries.get(owner, ())}
 
     def timeline(self, resource: str, kind: Kind) -> list[Interval]:
         """The intervals of one timeline of ``resource``, sorted (a copy)."""
@@ -288,6 +328,21 @@ class ResourceTimelines:
         end = exit_ms + self.margin_ms
         return all(iv.owner in ignore for iv in self.overlapping(resource, enter_ms, end))
 
+    def free_windows(self, resource: str) -> Windows:
+        """The usable free windows of ``resource`` counting every owner and no slow zone:
+        :meth:`windows` without options, its fast path (cached until the resource changes)."""
+        found = self._plain.get(resource)
+        if found is None:
+            busy = self._busy.get(resource)
+            found = _gaps(busy, self.margin_ms) if busy else ALWAYS_FREE
+            self._plain[resource] = found
+        return found
+
+    def window_cache(self) -> dict[str, Windows]:
+        """The cache behind :meth:`free_windows`, by resource: a search may read it directly
+        and store what :meth:`free_windows` returns; it drops resources as they change."""
+        return self._plain
+
     def windows(
         self,
         resource: str,
@@ -306,23 +361,25 @@ class ResourceTimelines:
         Queries without ``ignore`` and ``extra`` are cached until the resource changes.
         """
         extra = list(extra)
-        cacheable = not ignore and not extra
-        key = (resource, include_slow)
-        found = self._cache.get(key) if cacheable else None
-        if found is None:
-            kinds = (*BUSY_KINDS, Kind.SLOW) if include_slow else BUSY_KINDS
-            spans = [
-                (iv.start, iv.end)
-                for kind in kinds
-                if (line := self._lines.get((resource, kind))) is not None
-                for iv in line
-                if iv.owner not in ignore
-            ]
-            spans.extend(extra)
-            spans.sort()
-            found = usable_windows(spans, self.margin_ms)
-            if cacheable:
-                self._cache[key] = found
+        if not ignore and not extra and not include_slow:
+            found = self.free_windows(resource)
+        else:
+            cacheable = not ignore and not extra
+            found = self._with_slow.get(resource) if cacheable else None
+            if found is None:
+                spans: list[tuple[int, int] | Interval] = list(self._busy.get(resource, ()))
+                if include_slow:
+                    line = self._lines.get((resource, Kind.SLOW))
+                    if line is not None:
+                        spans.extend(line)
+                if ignore:
+                    spans = [iv for iv in spans if iv[2] not in ignore]  # type: ignore[misc]
+                spans.extend(extra)
+                if include_slow or extra:
+                    spans.sort()
+                found = _gaps(spans, self.margin_ms)
+                if cacheable:
+                    self._with_slow[resource] = found
         if min_duration_ms > 0:
             pairs = [
                 (s, last)

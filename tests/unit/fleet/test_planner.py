@@ -261,6 +261,45 @@ def test_retime_finds_the_kinematic_optimum_along_the_route(seed):
     assert found == expected
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10**6))
+def test_plans_do_not_depend_on_what_earlier_searches_cached(seed):
+    """Searches share the table's window cache: after other requests (with their own blocks
+    and ignored owners) and a change to the table, a plan equals the one a fresh table with
+    the same reservations gives."""
+    table, _, request = random_instance(seed)
+    rng = random.Random(seed)
+    nodes = sorted(table.graph.layout.nodes)
+    for k in range(4):
+        start, goal = rng.sample(nodes, 2)
+        resource = rng.choice(sorted(table.graph.lengths))
+        other = PlanRequest(
+            f"r{k}" if k % 2 else "probe",
+            start,
+            goal,
+            100 * rng.randint(0, 60),
+            blocks={resource: [(0, 100 * rng.randint(1, 60))]},
+            ignore_owners=frozenset({"human:h"}) if k == 3 else frozenset(),
+        )
+        with contextlib.suppress(NoPlan):
+            table.plan(other)
+        if k == 1 and table.plans:
+            table.release(sorted(table.plans)[0])
+    fresh = ReservationTable(table.graph, table.config)
+    for plan in table.plans.values():
+        fresh.reserve(plan)
+    for owner in table.timelines.owners() - set(table.plans):
+        for entry in table.timelines.entries(owner):
+            fresh.block(owner, entry.resource, entry.interval.start, entry.interval.end)
+    outcomes = []
+    for planner in (table, fresh):
+        try:
+            outcomes.append(step_tuples(planner.plan(request)))
+        except NoPlan as exc:
+            outcomes.append(exc.reason)
+    assert outcomes[0] == outcomes[1]
+
+
 # ------------------------------------------------------------------ kinematics and shape
 
 

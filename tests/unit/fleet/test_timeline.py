@@ -152,3 +152,65 @@ def test_windows_match_a_naive_model(ops, margin):
                     a <= t and t + length <= b for a, b in zip(w.starts, w.lasts, strict=True)
                 )
                 assert fits == naive, (resource, t, length)
+
+
+CHANGES = st.lists(
+    st.tuples(
+        st.sampled_from(["reserve", "block", "slow", "remove", "prune", "read"]),
+        st.sampled_from(["r1", "r2", "h"]),
+        st.sampled_from(sorted(CONFLICTS)),
+        st.integers(0, 50),
+        st.integers(0, 20),
+    ),
+    max_size=40,
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(CHANGES, st.sampled_from([0, 100]))
+def test_cached_windows_follow_every_change(ops, margin):
+    """Windows read between changes (so cached) always equal the gaps of a naive list of the
+    intervals still held, with and without slow zones and ignored owners; ``entries`` and
+    ``prune`` keep the owner index in step."""
+    store = ResourceTimelines(CONFLICTS, margin_ms=margin)
+    held: list[tuple[str, str, Kind, int, int]] = []  # (owner, resource, kind, start, end)
+    for op, owner, resource, start10, length10 in ops:
+        start, end = start10 * 100, (start10 + length10) * 100
+        if op == "reserve":
+            store.reserve(owner, resource, start, end)
+            held.append((owner, resource, Kind.PHYSICAL, start, end + margin))
+            held += [(owner, o, Kind.CONFLICTING, start, end + margin) for o in CONFLICTS[resource]]
+        elif op == "block":
+            store.block(owner, resource, start, end)
+            held.append((owner, resource, Kind.BLOCK, start, end))
+        elif op == "slow":
+            store.slow(owner, resource, start, end)
+            held.append((owner, resource, Kind.SLOW, start, end))
+        elif op == "remove":
+            store.remove_owner(owner)
+            held = [h for h in held if h[0] != owner]
+        elif op == "prune":
+            store.prune(start)
+            held = [h for h in held if h[4] > start]
+        for r in CONFLICTS:  # read every resource so the caches are filled
+            store.windows(r)
+            store.windows(r, include_slow=True)
+    for resource in CONFLICTS:
+        for slow in (False, True):
+            for ignore in ((), ("r1",)):
+                kinds = {Kind.PHYSICAL, Kind.CONFLICTING, Kind.BLOCK} | (
+                    {Kind.SLOW} if slow else set()
+                )
+                spans = sorted(
+                    (s, e)
+                    for o, r, k, s, e in held
+                    if r == resource and k in kinds and o not in ignore
+                )
+                expected = usable_windows(spans, margin)
+                assert store.windows(resource, include_slow=slow, ignore=ignore) == expected
+        assert store.free_windows(resource) == store.windows(resource)
+    for owner in ("r1", "r2", "h"):
+        mine = sorted(
+            (e.resource, e.kind, e.interval.start, e.interval.end) for e in store.entries(owner)
+        )
+        assert mine == sorted((r, k, s, e) for o, r, k, s, e in held if o == owner)
