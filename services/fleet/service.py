@@ -14,6 +14,7 @@ order it knows.
 
 from __future__ import annotations
 
+import gc
 import time
 
 from pydantic import Field
@@ -82,6 +83,10 @@ class FleetLoop:
         if snapshot is None:
             return 1
         manager.sync_world(snapshot)
+        # Long-lived state (layout, graph, caches) out of the collector's way: full collections
+        # over it took tens of milliseconds and landed inside whichever plan was running.
+        gc.collect()
+        gc.freeze()
         for reply in ctx.bus.query(ctx.keys.rpc("open_orders"), pb.OrderList, timeout=1.0):
             for order in reply.message.orders:
                 manager.add_order(order)
