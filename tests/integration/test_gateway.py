@@ -135,7 +135,12 @@ def test_rest_orders_reach_done_across_a_gateway_restart(router, site, tmp_path)
         steps = [e["status"] for e in order["log"]]
         # (statuses published while the gateway was down are caught up from the fleet's
         # @rpc/fleet_orders: the latest one of each open order, not every intermediate one)
-        assert steps[0] == "accepted" and "at_station" in steps and steps[-1] == "done", steps
+        # (so on a loaded machine, where the restart takes long, some steps may be missing;
+        # those recorded keep the order's one sequence)
+        sequence = ["accepted", "queued", "assigned", "fetching", "delivering", "at_station"]
+        sequence += ["returning", "done"]
+        assert steps[0] == "accepted" and steps[-1] == "done", steps
+        assert steps == sorted(steps, key=sequence.index), steps
         assert order["robot"].startswith("r00")
         listed = httpx.get(f"{base}/v1/orders", params={"limit": 500}).json()["items"]
         assert sum(o["source"] == "api" for o in listed) == 3
