@@ -95,17 +95,19 @@ def test_rest_orders_reach_done_across_a_gateway_restart(router, site, tmp_path)
     base = f"http://127.0.0.1:{port}"
     db = tmp_path / "gateway.db"
     fleet = spawn(aisle_cmd("fleet", "--connect", router, "--site", site))
-    sim = spawn(
-        aisle_cmd(
-            "sim", "--connect", router, "--site", site, "--scenario", str(scenario_file),
-            "--speed", "8",
-        )
-    )  # fmt: skip
     gateway = start_gateway(router, site, port, db)
-    procs = [fleet, sim, gateway]
+    procs = [fleet, gateway]
     try:
         wait_for_port(port, timeout=20)
         wait_until("the gateway to be ready", lambda: ready(base), 20, *procs)
+        # The simulator's own order is published once: the gateway must already listen.
+        sim = spawn(
+            aisle_cmd(
+                "sim", "--connect", router, "--site", site, "--scenario", str(scenario_file),
+                "--speed", "8",
+            )
+        )  # fmt: skip
+        procs = [fleet, sim, gateway]
         wait_until("robots on the bus", lambda: httpx.get(f"{base}/v1/robots").json(), 20, *procs)
         ids = []
         for rack, key in (("R010", "k1"), ("R075", "k2"), ("R120", "k3")):
