@@ -18,9 +18,11 @@ Choices where the notes leave room:
   driving distance to the rack (for a SKU, over every free rack holding it).
 * **When to replan** (each is published as a Replan event with its cause): a new phase of a
   job (``NEW_JOB``); a robot more than ``delay_replan_ms`` late on its plan (``DELAY``, at
-  most once per ``delay_replan_ms``); a plan the simulator rejected or lost (``RESTART``);
-  a failed robot's retry (``FAILED_RETRY``); robots moved by the repair step of the planner
-  when planning another one (``NEW_JOB`` with a detail naming the robot it made room for).
+  most once per ``delay_replan_ms``; below the planner's 1 s margin, since a robot later than
+  the margin runs into the next robot's reservation); a plan the simulator rejected or lost
+  (``RESTART``); a failed robot's retry (``FAILED_RETRY``); robots moved by the repair step of
+  the planner when planning another one (``NEW_JOB`` with a detail naming the robot it made
+  room for).
 * **Goals are held, not forever**: a plan holds its goal for ``goal_hold_ms``; a robot that
   is still standing there when fewer than ``hold_refresh_ms`` remain gets its hold extended.
   Idle robots at chargers keep a rolling reservation of their charger.
@@ -77,7 +79,7 @@ class FleetConfig:
     lead_ms: int = 100  # a plan starts this long after the cycle it is made in
     goal_hold_ms: int = 15_000
     hold_refresh_ms: int = 6_000
-    delay_replan_ms: int = 2_000
+    delay_replan_ms: int = 600  # under the planner's 1 s margin: later, others' plans are hit
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
     plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
