@@ -202,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
     from services.experiment.cli import add_parsers as add_experiment_parsers
 
     add_experiment_parsers(commands)
+    from services.health_cli import add_health_parser
+
+    add_health_parser(commands)
     return parser
 
 

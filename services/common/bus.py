@@ -3,7 +3,8 @@
 Rules this module enforces so services cannot get them wrong:
 
 * Sessions: multicast scouting off; clients wait for the router forever
-  (``connect/timeout_ms: -1``) so start-up order does not matter; optional usrpwd login.
+  (``connect/timeout_ms: -1``) so start-up order does not matter; optional usrpwd login
+  (the password may come from a file: ``AISLE_PASSWORD_FILE``, see settings).
   :func:`open_session` waits in a helper thread so SIGTERM/Ctrl-C still stop a process that
   is waiting for a router that never comes.
 * Every payload is a protobuf message tagged with its type (:mod:`services.common.codec`).
@@ -68,15 +69,29 @@ class QoS(Enum):
 
 
 def zenoh_config(settings: ServiceSettings, credentials_file: str | None = None) -> zenoh.Config:
-    """A zenoh configuration from aisle settings (see the module docstring for the rules)."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(settings.mode))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    if settings.connect:
+    """A zenoh configuration from aisle settings (see the module docstring for the rules).
+
+    With ``settings.zenoh_config_file`` the file is the starting point and only the bus
+    settings given explicitly (options, ``AISLE_*`` variables) are written over it, so one
+    file can configure ``aisle router`` and ``zenohd`` alike. ``credentials_file`` (a router's
+    usrpwd dictionary, lines ``user:password``) makes every peer log in.
+    """
+    from_file = settings.zenoh_config_file is not None
+    conf = zenoh.Config.from_file(settings.zenoh_config_file) if from_file else zenoh.Config()
+    given = settings.model_fields_set
+
+    def wanted(field: str) -> bool:
+        return not from_file or field in given
+
+    if wanted("mode"):
+        conf.insert_json5("mode", json.dumps(settings.mode))
+    if not from_file:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if settings.connect and wanted("connect"):
         conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/exit_on_failure", "false")
-    if settings.listen:
+    if settings.listen and wanted("listen"):
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
     if settings.user is not None:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(settings.user))

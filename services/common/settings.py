@@ -4,17 +4,31 @@ Each service subclasses :class:`ServiceSettings` and adds its own fields (still 
 ``AISLE_`` prefix, e.g. ``AISLE_CLOCK`` for the simulator). Command-line options override the
 environment, which overrides the defaults; the defaults run locally against a router on
 ``tcp/127.0.0.1:7447``.
+
+Any setting can also be read from a file: ``AISLE_<NAME>_FILE=/run/secrets/x`` sets
+``<name>`` to the file's content (trailing whitespace stripped), below the variable itself and
+the options. That is how passwords and tokens arrive as container secrets
+(``AISLE_PASSWORD_FILE``, ``AISLE_API_TOKEN_FILE``) without ever being in an environment.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import socket
-from typing import Annotated, Literal
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+from pydantic.fields import FieldInfo
+from pydantic_settings import (
+    BaseSettings,
+    NoDecode,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+)
 
+from services.common.errors import ConfigError
 from services.common.keys import check_chunk
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -42,6 +56,29 @@ class ServiceSettings(BaseSettings):
     user: str | None = Field(None, description="zenoh usrpwd user name")
     password: str | None = Field(None, description="zenoh usrpwd password")
     health_period_s: float = Field(2.0, gt=0, description="how often ServiceHealth is published")
+    zenoh_config_file: str | None = Field(
+        None,
+        description="zenoh JSON5 configuration to start from; the bus settings given "
+        "explicitly (options or AISLE_* variables) override it",
+    )
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        """Options, then ``AISLE_<NAME>``, then ``AISLE_<NAME>_FILE``, then defaults."""
+        return (
+            init_settings,
+            env_settings,
+            FileEnvSource(settings_cls),
+            dotenv_settings,
+            file_secret_settings,
+        )
 
     @field_validator("site", "instance")
     @classmethod
@@ -73,3 +110,26 @@ class RouterSettings(ServiceSettings):
     credentials_file: str | None = Field(
         None, description="usrpwd dictionary file (lines 'user:password') to require logins"
     )
+
+
+class FileEnvSource(PydanticBaseSettingsSource):
+    """Settings read from the files named by ``AISLE_<NAME>_FILE`` variables."""
+
+    def get_field_value(self, field: FieldInfo, field_name: str) -> tuple[Any, str, bool]:
+        """The content of the file ``AISLE_<FIELD_NAME>_FILE`` names, if that is set."""
+        variable = f"AISLE_{field_name.upper()}_FILE"
+        path = os.environ.get(variable)
+        if not path:
+            return None, field_name, False
+        try:
+            return Path(path).read_text(encoding="utf-8").rstrip(), field_name, False
+        except OSError as exc:
+            raise ConfigError(f"{variable}: cannot read {path}: {exc.strerror}") from None
+
+    def __call__(self) -> dict[str, Any]:
+        values: dict[str, Any] = {}
+        for field_name, field in self.settings_cls.model_fields.items():
+            value, key, _complex = self.get_field_value(field, field_name)
+            if value is not None:
+                values[key] = value
+        return values
