@@ -121,6 +121,17 @@ def robot_entries(lines: list[dict]) -> list[tuple[int, str]]:
     return entries
 
 
+def deviation_encounters(lines: list[dict]) -> int:
+    """Encounters while the worker deviates (the simulator's true flag)."""
+    return sum(
+        1
+        for c in lines
+        if c["kind"] == "cycle"
+        for e in c["events"]
+        if "encounter" in e and c["humans"][0][4]
+    )
+
+
 @pytest.mark.timeout(600)
 def test_phir_avoids_encounters_that_nhir_has(router, tmp_path):
     scenario, _ = deviating_scenario(tmp_path / "scenario.json")
@@ -141,7 +152,12 @@ def test_phir_avoids_encounters_that_nhir_has(router, tmp_path):
         for r in replans
     ), "the deviating worker got a new plan"
     assert robot_entries(phir_lines) == [], "no robot drove into the worker's safety region 1"
-    assert nhir["encounters"] > phir["encounters"], "nhir has safety stops that phir avoids"
+    # What HIR is for: the encounters of the deviation (the worker off their plan). Others,
+    # e.g. a worker on their plan passing a robot that stopped after they were planned, are
+    # the same in both modes' reach.
+    assert deviation_encounters(nhir_lines) > deviation_encounters(phir_lines), (
+        "nhir has safety stops during the deviation that phir avoids"
+    )
 
 
 @pytest.mark.timeout(120)
