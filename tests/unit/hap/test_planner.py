@@ -218,3 +218,56 @@ def test_failed_attempts_back_off_so_the_robots_can_move_in_between():
     track = HumanTrack("w1")
     waits = [hap._backoff(track) for _ in range(6)]
     assert waits == [3_000, 6_000, 12_000, 24_000, 24_000, 24_000]
+
+
+class ScriptedFleet:
+    """A fleet client answering from a script: records requests, replies ok unless told."""
+
+    def __init__(self, evade_ok: bool = True) -> None:
+        self.requests: list[pb.FleetRequest] = []
+        self.evade_ok = evade_ok
+
+    def request(self, request: pb.FleetRequest) -> pb.FleetReply:
+        self.requests.append(request)
+        kind = request.WhichOneof("kind")
+        if kind == "evade" and not self.evade_ok:
+            return pb.FleetReply(request_id=request.request_id, ok=False, failed=["r1"])
+        stopped = ["r1"] if kind == "interrupt" else []
+        return pb.FleetReply(request_id=request.request_id, ok=True, robot_ids=stopped)
+
+
+def _corridor_worker(fleet: ScriptedFleet, robot_at: tuple[float, float] | None, target: str):
+    layout = corridor()
+    hap = HumanAwarePlanner(layout, fleet, HapConfig(mode="phir"))
+    humans = pb.HumanStates(sim_ms=0)
+    worker = humans.humans.add(id="w1", activity=pb.HUMAN_ACTIVITY_WAITING)
+    worker.pose.x, worker.pose.y = 0.0, 4.0  # at h0
+    robots = pb.RobotStates(sim_ms=0)
+    if robot_at is not None:
+        robot = robots.robots.add(id="r1", speed=0.0)
+        robot.pose.x, robot.pose.y = robot_at
+    hap.observe(humans, robots)
+    hap.assign(pb.HumanAssignment(id="a1", human_id="w1", target=target))
+    outputs = [hap.step(t) for t in range(0, 400, 100)]
+    return hap, [i for o in outputs for i in o.instructions]
+
+
+def test_a_worker_with_no_walking_path_is_told_to_wait_and_retried_later():
+    fleet = ScriptedFleet()
+    hap, instructions = _corridor_worker(fleet, None, target="b3")  # not a walkable node
+    assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_WAIT]
+    assert "no walking path" in instructions[0].reason
+    track = hap.humans["w1"]
+    assert track.phase == "waiting" and track.retry_at_ms > hap.now_ms
+
+
+def test_an_evasion_that_fails_for_a_robot_makes_the_worker_wait():
+    fleet = ScriptedFleet(evade_ok=False)
+    # A stopped robot on the walkway (its region 2 covers h3..h7): no path around it.
+    hap, instructions = _corridor_worker(fleet, (5.0, 4.0), target="h9")
+    kinds = [r.WhichOneof("kind") for r in fleet.requests]
+    assert "evade" in kinds, kinds
+    assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_WAIT]
+    assert "evasion failed for r1" in instructions[0].reason
+    assert hap.humans["w1"].phase == "waiting"
+    assert kinds[-1] == "replan", "the interrupted robots are released"
