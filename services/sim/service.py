@@ -231,6 +231,7 @@ class SimLoop:
                 (keys.plan(), pb.TimedPlan),
                 (keys.robot_command(), pb.RobotCommand),
                 (keys.human_instruction(), pb.HumanInstruction),
+                (keys.human_assignment(), pb.HumanAssignment),  # from the gateway
                 (keys.clock_ack(), pb.TickAck),
                 (keys.events("human_replan"), pb.Event),
                 (keys.events("replan"), pb.Event),
@@ -366,6 +367,8 @@ class SimLoop:
                 world.apply_command(message)
             elif isinstance(message, pb.HumanInstruction):
                 world.apply_instruction(message)
+            elif isinstance(message, pb.HumanAssignment):
+                world.add_assignment(message)  # its own (already known) are ignored
             elif isinstance(message, pb.Event):
                 self.foreign_events.append(message)
             elif isinstance(message, pb.HirReport):

@@ -119,6 +119,7 @@ class World:
             ]
             human.deviations = deviations.get(spec.id, [])
             self.humans[spec.id] = human
+        self._assignment_ids = {a.id for h in self.humans.values() for a in h.queue}
         self._orders = sorted(scenario.orders, key=lambda o: (o.at_s, o.id))
         self._next_order = 0
         self._inside_r1: set[tuple[str, str]] = set()
@@ -178,6 +179,34 @@ class World:
         """Fail safe: every robot drops its plan and stands still (the fleet manager is gone)."""
         for robot in self.robots.values():
             robot.drop_plan()
+
+    def add_assignment(self, assignment: pb.HumanAssignment) -> bool:
+        """Queue a task given from outside (the gateway) after the worker's current ones.
+
+        False (and nothing queued) for an unknown worker, a target that is neither a rack nor
+        a walkable node, or an id already known (the simulator hears its own assignments).
+        """
+        human = self.humans.get(assignment.human_id)
+        target = assignment.target
+        if human is None or assignment.id in self._assignment_ids:
+            return False
+        if target in self.layout.racks:
+            node = rack_front(self.layout, target)
+        elif target in self.routes.index:
+            node = target
+        else:
+            return False
+        self._assignment_ids.add(assignment.id)
+        human.queue.append(
+            Assignment(
+                id=assignment.id,
+                kind=int(assignment.kind) or pb.ASSIGNMENT_KIND_PICK,
+                target=target,
+                node=node,
+                dwell_s=max(0.0, float(assignment.dwell_s)),
+            )
+        )
+        return True
 
     def apply_instruction(self, instruction: pb.HumanInstruction) -> None:
         """What a worker does with an instruction from the human-aware planner."""

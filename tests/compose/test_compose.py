@@ -197,11 +197,6 @@ def test_a_gateway_cut_off_from_the_bus_stores_orders_and_delivers_them_later(st
     _assert_no_collisions(stack)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap: the simulator's workers take assignments only from their scenario, so one "
-    "posted through REST is planned by hap but never counted done (issue #9 stays open)",
-)
 def test_a_human_assignment_posted_through_rest_completes(stack: Stack, racks):
     # Last: a worker who never finishes their task would keep robots out of their way.
     humans = stack.api("GET", "/v1/humans")

@@ -311,3 +311,16 @@ def test_snapshot_has_everything_a_late_joiner_needs():
     assert len(snap.robots.robots) == 5 and len(snap.humans.humans) == 1
     assert len(snap.racks) == len(layout.racks)
     assert snap.tick == 1 and snap.layout_name == layout.name
+
+
+def test_an_assignment_from_outside_is_queued_once_and_done():
+    world = World(corridor(), scenario(humans=(walker(assignments=(("go", "h3", 1.0),)),)))
+    given = pb.HumanAssignment(id="rest-1", human_id="w1", target="h8", dwell_s=1.0)
+    assert world.add_assignment(given)
+    assert not world.add_assignment(given), "the same id twice is one task"
+    assert not world.add_assignment(pb.HumanAssignment(id="x", human_id="nobody", target="h8"))
+    assert not world.add_assignment(pb.HumanAssignment(id="y", human_id="w1", target="zz"))
+    assert not world.add_assignment(pb.HumanAssignment(id="go", human_id="w1", target="h1"))
+    events = step_until(world, 40_000)
+    done = [e.human_task_done.assignment_id for e in events if e.HasField("human_task_done")]
+    assert done == ["go", "rest-1"]
