@@ -29,8 +29,11 @@ def aisle_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "services.cli", *args]
 
 
-def spawn(argv: list[str], **kwargs: object) -> subprocess.Popen[str]:
-    """Start a child in its own process group, output captured as text."""
+def spawn(
+    argv: list[str], env: dict[str, str] | None = None, **kwargs: object
+) -> subprocess.Popen[str]:
+    """Start a child in its own process group, output captured as text; ``env`` replaces
+    the inherited environment (unbuffered output is always on)."""
     return subprocess.Popen(
         argv,
         cwd=REPO,
@@ -38,7 +41,7 @@ def spawn(argv: list[str], **kwargs: object) -> subprocess.Popen[str]:
         stderr=subprocess.STDOUT,
         text=True,
         start_new_session=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env={**(os.environ if env is None else env), "PYTHONUNBUFFERED": "1"},
         **kwargs,  # type: ignore[arg-type]
     )
 

@@ -635,6 +635,8 @@ def ftw_astar(
         if node == goal and arrive + dwell <= last:
             return _route_to(key, labels, expansions)
         expansions += 1
+        # The budget checks stay inline in both searches (no helper): they run once per
+        # expanded state, where a call costs a measurable share of the search.
         if expansions > max_expansions:
             raise NoPlan(owner, "expansion budget exhausted", expansions)
         if (

@@ -37,10 +37,7 @@ def robot_dict(state: pb.RobotState) -> dict[str, Any]:
     """The JSON form of one robot state."""
     return {
         "id": state.id,
-        "x": round(state.pose.x, 3),
-        "y": round(state.pose.y, 3),
-        "theta": round(state.pose.theta, 3),
-        "speed": round(state.speed, 3),
+        **_motion(state),
         "mode": enum_name(pb.RobotMode, state.mode, "ROBOT_MODE_"),
         "motion": enum_name(pb.MotionState, state.motion, "MOTION_STATE_"),
         "node": state.node,
@@ -53,14 +50,22 @@ def robot_dict(state: pb.RobotState) -> dict[str, Any]:
     }
 
 
+def _motion(state: pb.RobotState | pb.HumanState) -> dict[str, float]:
+    """Pose and speed of a robot or worker state, rounded to the millimetre."""
+    pose = state.pose
+    return {
+        "x": round(pose.x, 3),
+        "y": round(pose.y, 3),
+        "theta": round(pose.theta, 3),
+        "speed": round(state.speed, 3),
+    }
+
+
 def human_dict(state: pb.HumanState) -> dict[str, Any]:
     """The JSON form of one worker state."""
     return {
         "id": state.id,
-        "x": round(state.pose.x, 3),
-        "y": round(state.pose.y, 3),
-        "theta": round(state.pose.theta, 3),
-        "speed": round(state.speed, 3),
+        **_motion(state),
         "activity": enum_name(pb.HumanActivity, state.activity, "HUMAN_ACTIVITY_"),
         "plan_id": state.plan_id,
         "assignment_id": state.assignment_id,

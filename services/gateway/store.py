@@ -337,18 +337,15 @@ class Store:
         if where.statuses:
             clauses.append(f"status IN ({', '.join('?' * len(where.statuses))})")
             params += where.statuses
-        if where.station is not None:
-            clauses.append("station = ?")
-            params.append(where.station)
-        if where.robot is not None:
-            clauses.append("robot = ?")
-            params.append(where.robot)
-        if where.since is not None:
-            clauses.append("created_at >= ?")
-            params.append(where.since)
-        if where.until is not None:
-            clauses.append("created_at < ?")
-            params.append(where.until)
+        for clause, value in (
+            ("station = ?", where.station),
+            ("robot = ?", where.robot),
+            ("created_at >= ?", where.since),
+            ("created_at < ?", where.until),
+        ):
+            if value is not None:
+                clauses.append(clause)
+                params.append(value)
         sql_where = f"WHERE {' AND '.join(clauses)}" if clauses else ""
         total = self.db.query(f"SELECT count(*) FROM orders {sql_where}", params)[0][0]
         rows = self.db.query(

@@ -18,7 +18,7 @@ from services.common.bus import Bus, Inbox, QoS, zenoh_config
 from services.common.keys import Keys
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.settings import ServiceSettings
-from tests.conftest import REPO, aisle_cmd, free_port, stop, wait_for_port
+from tests.conftest import REPO, aisle_cmd, free_port, spawn, stop, wait_for_port
 
 pytestmark = pytest.mark.integration
 
@@ -41,16 +41,8 @@ def _env(**extra: str) -> dict[str, str]:
 
 
 def _start(argv: list[str], **env: str) -> subprocess.Popen[str]:
-    """Like tests.conftest.spawn, with these variables (and no inherited credentials)."""
-    return subprocess.Popen(
-        argv,
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-        env=_env(PYTHONUNBUFFERED="1", **env),
-    )
+    """:func:`tests.conftest.spawn` with these variables (and no inherited credentials)."""
+    return spawn(argv, env=_env(**env))
 
 
 @pytest.fixture
@@ -133,24 +125,21 @@ def test_logged_in_processes_exchange_messages_and_health_sees_the_token(
             "AISLE_USER": "operator",
             "AISLE_PASSWORD_FILE": str(secrets / "operator_password"),
         }
-        result = subprocess.run(
-            aisle_cmd("health", "peer-alive", "--any", "--connect", auth_router, "--site", site),
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=30,
-            env=_env(**creds),
-        )
+
+        def health(service: str) -> subprocess.CompletedProcess[str]:
+            return subprocess.run(
+                aisle_cmd("health", service, "--any", "--connect", auth_router, "--site", site),
+                cwd=REPO,
+                capture_output=True,
+                text=True,
+                timeout=30,
+                env=_env(**creds),
+            )
+
+        result = health("peer-alive")
         assert result.returncode == 0, result.stderr
         assert f"aisle/@v1/{site}/alive/peer-alive/alive" in result.stdout
-        missing = subprocess.run(
-            aisle_cmd("health", "fleet", "--any", "--connect", auth_router, "--site", site),
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=30,
-            env=_env(**creds),
-        )
+        missing = health("fleet")
         assert missing.returncode == 1
         assert "no liveliness token" in missing.stderr
     finally:

@@ -6,7 +6,7 @@ import hmac
 from dataclasses import dataclass, field
 from typing import Annotated, Any
 
-from fastapi import Depends, HTTPException, Request, Security
+from fastapi import Depends, Header, HTTPException, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from services.common.keys import Keys
@@ -101,3 +101,18 @@ BODY_RESPONSES: dict[int | str, dict[str, Any]] = {
         "model": ErrorOut,
     },
 }
+
+IDEMPOTENCY_RESPONSES: dict[int | str, dict[str, Any]] = {
+    409: {"description": "Idempotency-Key reused with another body", "model": ErrorOut},
+}
+
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        min_length=1,
+        max_length=200,
+        description="retry-safe key: the same key and body return the same resource",
+    ),
+]
+"""The ``Idempotency-Key`` header of the creating endpoints (orders, assignments)."""

@@ -5,13 +5,15 @@ from __future__ import annotations
 import logging
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Depends, Header, HTTPException, Response
+from fastapi import APIRouter, Body, Depends, HTTPException, Response
 
 from services.gateway.api.deps import (
     AUTH_RESPONSES,
     BODY_RESPONSES,
+    IDEMPOTENCY_RESPONSES,
     FieldError,
     GatewayDep,
+    IdempotencyKey,
     require_token,
 )
 from services.gateway.api.schemas import AssignmentIn, AssignmentOut, ErrorOut, HumanOut
@@ -56,12 +58,7 @@ def get_human(gw: GatewayDep, human_id: str) -> HumanOut:
     status_code=202,
     response_model=AssignmentOut,
     dependencies=[Depends(require_token)],
-    responses={
-        **AUTH_RESPONSES,
-        **BODY_RESPONSES,
-        **_NOT_FOUND,
-        409: {"description": "Idempotency-Key reused with another body", "model": ErrorOut},
-    },
+    responses={**AUTH_RESPONSES, **BODY_RESPONSES, **_NOT_FOUND, **IDEMPOTENCY_RESPONSES},
     summary="Give a worker a task",
 )
 def create_assignment(
@@ -69,9 +66,7 @@ def create_assignment(
     human_id: str,
     response: Response,
     body: Annotated[AssignmentIn, Body()],
-    idempotency_key: Annotated[
-        str | None, Header(alias="Idempotency-Key", min_length=1, max_length=200)
-    ] = None,
+    idempotency_key: IdempotencyKey = None,
 ) -> AssignmentOut:
     """Store the assignment, then send it to the human-aware planner; ``202`` once on disk.
 

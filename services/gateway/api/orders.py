@@ -6,16 +6,18 @@ import logging
 from datetime import UTC, datetime
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Depends, Header, HTTPException, Query, Response
+from fastapi import APIRouter, Body, Depends, HTTPException, Query, Response
 
 from services.common.bus import QoS
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.gateway.api.deps import (
     AUTH_RESPONSES,
     BODY_RESPONSES,
+    IDEMPOTENCY_RESPONSES,
     FieldError,
     Gateway,
     GatewayDep,
+    IdempotencyKey,
     require_token,
 )
 from services.gateway.api.schemas import (
@@ -41,16 +43,6 @@ from services.gateway.store import (
 log = logging.getLogger("aisle.gateway")
 router = APIRouter(prefix="/v1/orders", tags=["orders"])
 
-IdempotencyKey = Annotated[
-    str | None,
-    Header(
-        alias="Idempotency-Key",
-        min_length=1,
-        max_length=200,
-        description="retry-safe key: the same key and body return the same order",
-    ),
-]
-
 
 def _check_order(gw: Gateway, body: OrderIn) -> None:
     layout = gw.layout
@@ -73,11 +65,7 @@ def _check_order(gw: Gateway, body: OrderIn) -> None:
     status_code=202,
     response_model=OrderAccepted,
     dependencies=[Depends(require_token)],
-    responses={
-        **AUTH_RESPONSES,
-        **BODY_RESPONSES,
-        409: {"description": "Idempotency-Key reused with another body", "model": ErrorOut},
-    },
+    responses={**AUTH_RESPONSES, **BODY_RESPONSES, **IDEMPOTENCY_RESPONSES},
     summary="Place an order (a rack, or a SKU and quantity)",
 )
 def create_order(

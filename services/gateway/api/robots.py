@@ -78,17 +78,19 @@ def _command(
     return CommandOut(robot=robot_id, command=command, reason=reason)
 
 
-_COMMAND_RESPONSES = {**AUTH_RESPONSES, **BODY_RESPONSES, **_NOT_FOUND}
+def _command_route(action: str, summary: str) -> Any:
+    """The route of a robot command endpoint (``POST /v1/robots/{id}/<action>``)."""
+    return router.post(
+        f"/{{robot_id}}/{action}",
+        status_code=202,
+        response_model=CommandOut,
+        dependencies=[Depends(require_token)],
+        responses={**AUTH_RESPONSES, **BODY_RESPONSES, **_NOT_FOUND},
+        summary=summary,
+    )
 
 
-@router.post(
-    "/{robot_id}/decommission",
-    status_code=202,
-    response_model=CommandOut,
-    dependencies=[Depends(require_token)],
-    responses=_COMMAND_RESPONSES,
-    summary="Take a robot out of service",
-)
+@_command_route("decommission", "Take a robot out of service")
 def decommission(
     gw: GatewayDep,
     robot_id: str,
@@ -99,14 +101,7 @@ def decommission(
     return _command(gw, robot_id, "decommission", (body or CommandIn()).reason)
 
 
-@router.post(
-    "/{robot_id}/recommission",
-    status_code=202,
-    response_model=CommandOut,
-    dependencies=[Depends(require_token)],
-    responses=_COMMAND_RESPONSES,
-    summary="Put a robot back into service",
-)
+@_command_route("recommission", "Put a robot back into service")
 def recommission(
     gw: GatewayDep,
     robot_id: str,

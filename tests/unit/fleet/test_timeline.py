@@ -110,16 +110,21 @@ def test_prune_forgets_the_past_only():
     assert len(store.entries("r1")) == 2 and store.entries("h") == []
 
 
-OPS = st.lists(
-    st.tuples(
-        st.sampled_from(["reserve", "block", "remove"]),
-        st.sampled_from(["r1", "r2", "r3"]),
-        st.sampled_from(sorted(CONFLICTS)),
-        st.integers(0, 50),
-        st.integers(0, 20),
-    ),
-    max_size=30,
-)
+def operations(kinds: list[str], owners: list[str], max_size: int) -> st.SearchStrategy:
+    """Lists of (kind, owner, resource, start, length) table operations."""
+    return st.lists(
+        st.tuples(
+            st.sampled_from(kinds),
+            st.sampled_from(owners),
+            st.sampled_from(sorted(CONFLICTS)),
+            st.integers(0, 50),
+            st.integers(0, 20),
+        ),
+        max_size=max_size,
+    )
+
+
+OPS = operations(["reserve", "block", "remove"], ["r1", "r2", "r3"], 30)
 
 
 @settings(max_examples=100, deadline=None)
@@ -154,16 +159,7 @@ def test_windows_match_a_naive_model(ops, margin):
                 assert fits == naive, (resource, t, length)
 
 
-CHANGES = st.lists(
-    st.tuples(
-        st.sampled_from(["reserve", "block", "slow", "remove", "prune", "read"]),
-        st.sampled_from(["r1", "r2", "h"]),
-        st.sampled_from(sorted(CONFLICTS)),
-        st.integers(0, 50),
-        st.integers(0, 20),
-    ),
-    max_size=40,
-)
+CHANGES = operations(["reserve", "block", "slow", "remove", "prune", "read"], ["r1", "r2", "h"], 40)
 
 
 @settings(max_examples=100, deadline=None)
