@@ -18,7 +18,9 @@ meanwhile; ``/readyz`` says 503 until the router answers), then:
   order id it already has), cancels the cancellation requests the fleet no longer knows, and
   publishes the assignments that were accepted while the bus was down;
 * reads the racks and the simulator's counters from ``@rpc/world_state`` every 2 s;
-* declares ``alive/gateway/<instance>`` and publishes a ServiceHealth beacon.
+* declares ``alive/gateway/<instance>`` and publishes a ServiceHealth beacon;
+* watches every service's liveliness token (``alive/*/*``) for the health panel and
+  ``GET /v1/services``; while the router is unreachable no service counts as alive.
 
 Anything with the :class:`Bridge` interface can stand in (unit tests use a fake one).
 """
@@ -158,6 +160,7 @@ class BusBridge:
         bus.serve(keys.rpc("open_orders"), lambda _params: store.open_order_list)
         bus.declare_alive(keys.alive(SERVICE, self.settings.instance))
         bus.watch_alive(keys.alive("fleet"), self._on_fleet)
+        bus.watch_alive(keys.alive(), self._on_alive)
         self._check_connected(session)
         log.info("bus connected", extra={"site": self.settings.site})
         self._schedule_reconcile(0.0)
@@ -241,6 +244,8 @@ class BusBridge:
             log.info("bus " + ("reachable" if up else "unreachable"))
             if up:
                 self._schedule_reconcile(0.0)
+            elif self._ingest is not None:
+                self._ingest.live.forget_liveliness()
         self._connected = up
 
     def _on_fleet(self, key: str, alive: bool) -> None:
@@ -248,6 +253,13 @@ class BusBridge:
         log.info("fleet manager " + ("up" if alive else "gone"), extra={"key": key})
         if alive:
             self._schedule_reconcile(self.settings.reconcile_delay_s)
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        # On a zenoh thread: LiveState only takes its lock for a dictionary update.
+        head = f"{self.keys.base}/alive/"
+        service, _, instance = key.removeprefix(head).partition("/")
+        if self._ingest is not None and key.startswith(head) and service and instance:
+            self._ingest.live.set_alive(service, instance, alive)
 
     def _schedule_reconcile(self, delay_s: float) -> None:
         at = time.monotonic() + delay_s

@@ -8,6 +8,10 @@ For the stream, every change bumps a version number: robots and workers are "lat
 (``robots_version``, ``humans_version``), and discrete changes (orders, assignments, events)
 go into a bounded feed of ``(seq, kind, data)`` that a stream client reads from the
 position it last saw (:meth:`LiveState.feed_since`).
+
+Service health comes from the services' liveliness tokens (``alive/<service>/<instance>``):
+zenoh announces a token when it is declared and withdraws it within milliseconds of its
+session ending, so the dashboard's health panel needs no polling.
 """
 
 from __future__ import annotations
@@ -22,6 +26,9 @@ from google.protobuf.json_format import MessageToDict
 from google.protobuf.message import Message
 
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
+
+EXPECTED_SERVICES = ("sim", "fleet", "hir", "hap", "gateway")
+"""The services a site runs; each is listed (alive or not) even before its token is seen."""
 
 
 def enum_name(enum: Any, value: int, prefix: str) -> str:
@@ -150,6 +157,8 @@ class LiveState:
         self._event_n = itertools.count(1)
         self.feed: deque[tuple[int, str, dict[str, Any]]] = deque(maxlen=feed_kept)
         self.feed_seq = 0
+        self.services: dict[str, dict[str, float]] = {name: {} for name in EXPECTED_SERVICES}
+        """Alive instances of each service, with the wall time each token appeared."""
 
     def _bump(self) -> int:
         self.version = next(self._versions)
@@ -227,6 +236,43 @@ class LiveState:
             self.events.append(entry)
             self._feed("event", entry)
         return entry
+
+    def set_alive(self, service: str, instance: str, alive: bool) -> None:
+        """Note that ``service``'s ``instance`` declared (or lost) its liveliness token; a
+        change is announced to stream clients as a ``service`` entry (its new state)."""
+        with self._lock:
+            instances = self.services.setdefault(service, {})
+            if alive == (instance in instances):
+                return
+            if alive:
+                instances[instance] = time.time()
+            else:
+                del instances[instance]
+            self._feed("service", self._service(service))
+
+    def forget_liveliness(self) -> None:
+        """Forget every token (the bus is gone: nothing is known to be alive), announcing
+        each service that was alive as not."""
+        with self._lock:
+            for service, instances in self.services.items():
+                if instances:
+                    instances.clear()
+                    self._feed("service", self._service(service))
+
+    def service_list(self) -> list[dict[str, Any]]:
+        """Every known service: whether any instance is alive, and its instances."""
+        with self._lock:
+            return [self._service(name) for name in sorted(self.services)]
+
+    def _service(self, service: str) -> dict[str, Any]:
+        instances = self.services.get(service, {})
+        return {
+            "service": service,
+            "alive": bool(instances),
+            "instances": [
+                {"instance": name, "since": since} for name, since in sorted(instances.items())
+            ],
+        }
 
     def push(self, kind: str, data: dict[str, Any]) -> None:
         """Announce a discrete change (``order``, ``assignment``) to stream clients."""

@@ -1,4 +1,4 @@
-"""``/livez``, ``/readyz`` and ``/metrics``."""
+"""``/livez``, ``/readyz``, ``/metrics`` and ``/v1/services``."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 
 from services.gateway.api.deps import GatewayDep
-from services.gateway.api.schemas import HealthOut
+from services.gateway.api.schemas import HealthOut, ServiceOut
 from services.gateway.metrics import CONTENT_TYPE
 
 router = APIRouter(tags=["health"])
@@ -42,3 +42,11 @@ def metrics(gw: GatewayDep) -> Response:
     """Orders by status, deliveries, encounters, collisions, replans, plan latency, bus
     errors (see services/gateway/metrics.py)."""
     return Response(gw.metrics.render(), media_type=CONTENT_TYPE)
+
+
+@router.get("/v1/services", response_model=list[ServiceOut], summary="Which services are alive")
+def list_services(gw: GatewayDep) -> list[ServiceOut]:
+    """Each service of the site (sim, fleet, hir, hap, gateway, and any other seen) with its
+    live instances, from their liveliness tokens; every service is shown not alive while the
+    gateway cannot reach the router."""
+    return [ServiceOut.model_validate(s) for s in gw.live.service_list()]

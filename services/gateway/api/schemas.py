@@ -288,6 +288,21 @@ class HealthOut(BaseModel):
     database: bool | None = None
 
 
+class ServiceInstanceOut(BaseModel):
+    """One running instance of a service (its liveliness token)."""
+
+    instance: str = Field(description="the instance name (the host's name by default)")
+    since: float = Field(description="unix time the gateway saw its token appear")
+
+
+class ServiceOut(BaseModel):
+    """A service of the site and whether it is alive, from the liveliness tokens."""
+
+    service: str
+    alive: bool = Field(description="whether at least one instance holds a liveliness token")
+    instances: list[ServiceInstanceOut]
+
+
 def split_csv(values: list[str] | None) -> list[str]:
     """``?status=a,b&status=c`` -> ``["a", "b", "c"]``."""
     out: list[str] = []

@@ -2,15 +2,16 @@
 
 Events (``event:`` field; ``data:`` is JSON):
 
-* ``snapshot``: ``{"sim_ms", "robots", "humans", "world", "orders", "events"}`` (``world``:
-  racks and the simulator's counters; open orders and the
-  most recent ones, recent events), sent first, and again if a client fell so far behind
-  that changes were dropped;
+* ``snapshot``: ``{"sim_ms", "robots", "humans", "world", "orders", "events", "services"}``
+  (``world``: racks and the simulator's counters; open orders and the most recent ones,
+  recent events, each service's liveliness), sent first, and again if a client fell so far
+  behind that changes were dropped;
 * ``robots`` / ``humans``: ``{"sim_ms", "robots"|"humans": [...]}``, the latest states, at
   most every ``period`` (0.2 s);
 * ``world``: ``{"racks", "counters"}`` when they change (read every 2 s);
-* ``order``, ``assignment``, ``event``, ``robot_command``: one change each, with ``id:`` its
-  position in the gateway's feed;
+* ``order``, ``assignment``, ``event``, ``robot_command``, ``service`` (a service came or
+  went, as in ``GET /v1/services``): one change each, with ``id:`` its position in the
+  gateway's feed;
 * a ``: keepalive`` comment every 15 s.
 """
 
@@ -63,6 +64,7 @@ def snapshot(gw: Gateway) -> dict[str, Any]:
         "world": live.world(),
         "orders": [OrderOut.of(o).model_dump(mode="json") for o in orders],
         "events": live.recent_events(limit=100),
+        "services": live.service_list(),
     }
 
 

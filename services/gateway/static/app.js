@@ -7,7 +7,7 @@ const canvas = document.getElementById("map");
 const ctx = canvas.getContext("2d");
 const state = {
   layout: null, nodes: {}, robots: [], humans: [], racks: {}, counters: {},
-  orders: new Map(), events: [], simMs: 0,
+  orders: new Map(), events: [], services: new Map(), simMs: 0,
 };
 let view = { scale: 20, ox: 20, oy: 20, maxY: 0 };
 
@@ -147,6 +147,16 @@ function renderHumans() {
   }));
 }
 
+function renderServices() {
+  const list = document.getElementById("services");
+  list.replaceChildren(...[...state.services.values()].map((s) => {
+    const names = s.instances.map((i) => i.instance).join(", ");
+    const li = text("li", `${s.service} ${s.alive ? "up" : "down"}${names ? " (" + names + ")" : ""}`, s.alive ? "ok" : "bad");
+    li.dataset.service = s.service;
+    return li;
+  }));
+}
+
 function describe(e) {
   const d = e.data || {};
   const who = [...e.robots, ...e.humans].join(" ");
@@ -190,7 +200,8 @@ function connect() {
     setWorld(d.world);
     state.orders = new Map(d.orders.map((o) => [o.id, o]));
     state.events = d.events;
-    renderOrders(); renderHumans(); renderEvents(); redraw();
+    state.services = new Map((d.services || []).map((s) => [s.service, s]));
+    renderServices(); renderOrders(); renderHumans(); renderEvents(); redraw();
   });
   source.addEventListener("robots", (m) => {
     const d = JSON.parse(m.data); state.robots = d.robots; state.simMs = d.sim_ms; redraw();
@@ -202,6 +213,9 @@ function connect() {
   source.addEventListener("order", (m) => {
     const o = JSON.parse(m.data);
     state.orders.set(o.id, o); renderOrders();
+  });
+  source.addEventListener("service", (m) => {
+    const s = JSON.parse(m.data); state.services.set(s.service, s); renderServices();
   });
   source.addEventListener("event", (m) => {
     state.events.unshift(JSON.parse(m.data)); state.events.length = Math.min(state.events.length, 200);

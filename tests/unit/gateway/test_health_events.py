@@ -104,6 +104,7 @@ def test_the_stream_sends_the_state_first_then_changes(harness: Harness):
     assert [o["id"] for o in snapshot["orders"]] == [order_id]
     assert [r["id"] for r in snapshot["robots"]] == ["r001", "r002", "r003"]
     assert snapshot["humans"][0]["id"] == "h1"
+    assert [s["service"] for s in snapshot["services"]] == ["fleet", "gateway", "hap", "hir", "sim"]
     assert ("order", "queued") in [(k, d.get("status")) for k, d in seen[1:]]
     robots = [d for k, d in seen[1:] if k == "robots"]
     assert robots and [r["id"] for r in robots[0]["robots"]] == ["r001"]
@@ -114,3 +115,30 @@ def test_the_dashboard_and_docs_are_served(harness: Harness):
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
     assert "EventSource" in harness.client.get("/static/app.js").text
     assert harness.client.get("/docs").status_code == 200
+
+
+def test_services_come_and_go_with_their_liveliness_tokens(harness: Harness):
+    live = harness.gw.live
+
+    def alive() -> dict[str, list[str]]:
+        body = harness.client.get("/v1/services").json()
+        return {s["service"]: [i["instance"] for i in s["instances"]] for s in body if s["alive"]}
+
+    listed = [s["service"] for s in harness.client.get("/v1/services").json()]
+    assert listed == ["fleet", "gateway", "hap", "hir", "sim"]
+    assert alive() == {}
+    live.set_alive("fleet", "host-a", True)
+    live.set_alive("fleet", "host-b", True)
+    live.set_alive("sim", "host-a", True)
+    live.set_alive("fleet", "host-b", True)  # a repeated announcement changes nothing
+    assert alive() == {"fleet": ["host-a", "host-b"], "sim": ["host-a"]}
+    seq = live.feed_seq
+    live.set_alive("fleet", "host-a", False)
+    assert alive() == {"fleet": ["host-b"], "sim": ["host-a"]}
+    entries, _ = live.feed_since(seq)
+    assert [(kind, data["service"], data["alive"]) for _, kind, data in entries] == [
+        ("service", "fleet", True)
+    ]
+    live.forget_liveliness()  # the router is gone: nobody is known to be alive
+    assert alive() == {}
+    assert harness.client.get("/v1/services").json()[0]["alive"] is False
