@@ -16,13 +16,13 @@ export AISLE_BASE_IMAGE
 
 help:
 	@echo "make run    - install into $(VENV) and start the whole local stack (Ctrl-C stops it)"
-	@echo "make test   - lint (ruff) and run the tests"
+	@echo "make test   - lint (ruff) and run the tests (with the compose tests when Docker answers)"
 	@echo "make bench  - run every benchmark, writing benchmarks/results/<name>.json"
 	@echo "make test-slow - the slow tests (the experiment pipeline end to end)"
 	@echo "make proto  - regenerate the protobuf code from proto/"
 	@echo "make compose-up   - build the images and start the stack with docker compose"
 	@echo "make compose-down - stop it (the gateway's database volume is kept)"
-	@echo "make compose-test - the fault tests across containers (not part of make test)"
+	@echo "make compose-test - only the fault tests across containers"
 
 $(BIN)/python:
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) on PATH (or make PYTHON=...)"; exit 1; }
@@ -40,8 +40,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check services tests benchmarks
 	$(BIN)/ruff format --check services tests benchmarks
 
+# The compose tests run too; they skip, saying why, when no Docker engine answers.
 test: lint
 	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m compose tests/compose
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow

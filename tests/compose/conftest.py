@@ -95,6 +95,8 @@ class Stack:
             "AISLE_LOG_LEVEL": "INFO",
         }
         self.http = httpx.Client(base_url=self.base_url, timeout=10.0)
+        self.measured: dict[str, float] = {}
+        """What the tests measured (seconds), printed and written to build/compose-test/."""
 
     # docker and compose ---------------------------------------------------------------
     def compose(self, *args: str, timeout: float = 600, check: bool = True):
@@ -279,16 +281,22 @@ def stack(request: pytest.FixtureRequest) -> Iterator[Stack]:
     stack = Stack(compose, free_port())
     stack.down()  # a previous run's leftovers
     started = time.monotonic()
+    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
     try:
         stack.compose("up", "-d", timeout=600)
         stack.wait_healthy()
         times["up and healthy"] = time.monotonic() - started
         line = f"compose stack ready: {', '.join(f'{k} {v:.0f} s' for k, v in times.items())}"
-        reporter = request.config.pluginmanager.get_plugin("terminalreporter")
         if reporter is not None:
             reporter.write_line(f"\n{line}")
         yield stack
     finally:
+        if reporter is not None and stack.measured:
+            measured = ", ".join(f"{k} {v:.1f} s" for k, v in stack.measured.items())
+            reporter.write_line(f"\ncompose tests measured: {measured}")
+        times.update(stack.measured)
+        LOG_DIR.mkdir(parents=True, exist_ok=True)
+        (LOG_DIR / "timings.json").write_text(json.dumps(times, indent=1) + "\n")
         stack.save_logs()
         stack.down()
         stack.http.close()

@@ -197,6 +197,36 @@ def test_a_gateway_cut_off_from_the_bus_stores_orders_and_delivers_them_later(st
     _assert_no_collisions(stack)
 
 
+RECONNECT_BOUND_S = 30.0
+"""How long every service may take to be back on the bus after the router restarts: zenoh
+clients retry with a back-off capped at a few seconds; Docker restarts the router first."""
+
+
+def test_every_service_reconnects_by_itself_after_the_router_restarts(stack: Stack, racks):
+    workers = ("sim", "fleet", "hir", "hap", "gateway")
+    restarts = {s: stack.restarts(s) for s in (*workers, "router")}
+
+    def everyone_alive() -> bool:
+        services = stack.api("GET", "/v1/services")
+        return {s["service"] for s in services if s["alive"]} >= set(workers)
+
+    assert stack.wait_for("every service alive", everyone_alive, 60)
+    crashed = time.monotonic()
+    stack.crash("router")
+    stack.wait_for(
+        "Docker to restart the router",
+        lambda: stack.restarts("router") > restarts["router"],
+        60,
+    )
+    stack.wait_for("every service back on the bus", everyone_alive, RECONNECT_BOUND_S, 0.25)
+    stack.measured["router crash to every service back"] = time.monotonic() - crashed
+    # They reconnected by themselves: none of them was restarted.
+    assert {s: stack.restarts(s) for s in workers} == {s: restarts[s] for s in workers}
+    orders = [stack.post_order(next(racks))]
+    stack.wait_done(orders, ORDER_TIMEOUT_S)
+    _assert_no_collisions(stack)
+
+
 def test_a_human_assignment_posted_through_rest_completes(stack: Stack, racks):
     # Last: a worker who never finishes their task would keep robots out of their way.
     humans = stack.api("GET", "/v1/humans")
