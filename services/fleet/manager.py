@@ -19,10 +19,11 @@ Choices where the notes leave room:
 * **When to replan** (each is published as a Replan event with its cause): a new phase of a
   job (``NEW_JOB``); a robot more than ``delay_replan_ms`` late on its plan (``DELAY``, at
   most once per ``delay_replan_ms``; below the planner's 1 s margin, since a robot later than
-  the margin runs into the next robot's reservation); a plan the simulator rejected or lost
-  (``RESTART``); a failed robot's retry (``FAILED_RETRY``); robots moved by the repair step of
-  the planner when planning another one (``NEW_JOB`` with a detail naming the robot it made
-  room for).
+  the margin runs into the next robot's reservation; a late robot evading a worker, slowed
+  down near them, is replanned to the same refuge, ``EVASION``); a plan the simulator
+  rejected or lost (``RESTART``); a failed robot's retry (``FAILED_RETRY``); robots moved
+  by the repair step of the planner when planning another one (``NEW_JOB`` with a detail
+  naming the robot it made room for).
 * **Goals are held, not forever**: a plan holds its goal for ``goal_hold_ms``; a robot that
   is still standing there when fewer than ``hold_refresh_ms`` remain gets its hold extended.
   Idle robots at chargers keep a rolling reservation of their charger.
@@ -444,19 +445,10 @@ class FleetManager:
             key=lambda n: (distances.get(n, float("inf")), n),
         )
         for goal in candidates[:_EVASION_CANDIDATES]:
-            attempt = PlanRequest(
-                owner=view.id,
-                start=request.start,
-                heading_to=request.heading_to,
-                goal=goal,
-                start_ms=request.start_ms,
-                goal_hold_ms=self.config.goal_hold_ms,
-                carrying=request.carrying,
-                loaded_forbidden=request.loaded_forbidden - {goal},
-                max_expansions=self.config.plan_expansions // 4,
-            )
             try:
-                plan = self.table.submit(attempt, now_ms=self.now_ms, repair=False)
+                plan = self.table.submit(
+                    self._refuge_request(request, goal), now_ms=self.now_ms, repair=False
+                )
             except (NoPlan, ReservationConflict):
                 continue
             view.evading = True
@@ -470,6 +462,21 @@ class FleetManager:
             )
             return True
         return False
+
+    def _refuge_request(self, request: PlanRequest, refuge: str) -> PlanRequest:
+        """``request`` (a robot's job phase from where it is) sent to ``refuge`` instead, to
+        wait there out of a worker's way, with a smaller search budget."""
+        return PlanRequest(
+            owner=request.owner,
+            start=request.start,
+            heading_to=request.heading_to,
+            goal=refuge,
+            start_ms=request.start_ms,
+            goal_hold_ms=self.config.goal_hold_ms,
+            carrying=request.carrying,
+            loaded_forbidden=request.loaded_forbidden - {refuge},
+            max_expansions=self.config.plan_expansions // 4,
+        )
 
     # the cycle ----------------------------------------------------------------------------
     def step(self, now_ms: int) -> Outbox:
@@ -508,6 +515,11 @@ class FleetManager:
             if view.resource == view.goal and view.sim_plan_id == view.plan_id:
                 view.evading = False
                 self._plan_current(view, job, pb.REPLAN_CAUSE_EVASION, "out of the way")
+            elif self._late(view):
+                # Slowed down near the worker it evades, its reservations no longer cover
+                # where it is: hold that, move the others, and evade again from there.
+                self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
+                self._evade_again(view, job)
             return
         if view.mode in ("failed", "interrupted"):
             if view.mode == "failed" and self.now_ms < view.retry_at_ms:
@@ -556,13 +568,37 @@ class FleetManager:
             view.safety_stopped = False
             self._plan_current(view, job, pb.REPLAN_CAUSE_SAFETY_REGION, "safety stop released")
             return
-        if (
-            view.delay_ms >= self.config.delay_replan_ms
-            and self.now_ms - view.last_delay_replan_ms >= self.config.delay_replan_ms
-        ):
-            view.last_delay_replan_ms = self.now_ms
+        if self._late(view):
             self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
             self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail=f"{view.delay_ms} ms late")
+
+    def _late(self, view: RobotView) -> bool:
+        """Whether the robot is so late on its plan that it must be replanned now (at most
+        once per ``delay_replan_ms``)."""
+        if view.delay_ms < self.config.delay_replan_ms:
+            return False
+        if self.now_ms - view.last_delay_replan_ms < self.config.delay_replan_ms:
+            return False
+        view.last_delay_replan_ms = self.now_ms
+        return True
+
+    def _evade_again(self, view: RobotView, job: Job | None) -> None:
+        """Plan a late evading robot from where it stands to the same refuge (the human's
+        windows still bind it); if there is no way, plan its job as usual."""
+        request = self._request(view, job)
+        if request is not None:
+            try:
+                plan = self.table.submit(
+                    self._refuge_request(request, view.goal), now_ms=self.now_ms, repair=False
+                )
+            except (NoPlan, ReservationConflict):
+                pass
+            else:
+                detail = f"{view.delay_ms} ms late, still to {view.goal}"
+                self._send(view, plan, pb.REPLAN_CAUSE_EVASION, detail, 0, job)
+                return
+        view.evading = False
+        self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail=f"{view.delay_ms} ms late")
 
     def _assign(self) -> None:
         """Travel-cost greedy: each queued order to the nearest available robot."""

@@ -107,6 +107,42 @@ def test_evasion_moves_a_robot_off_the_aisle_the_human_needs():
     assert world.robots["r1"].node == goal
 
 
+def test_a_late_evading_robot_is_replanned_to_its_refuge_from_where_it_is():
+    _layout, world, fleet = setup({"r1": "a5"})
+    cycle(world, fleet, 1)
+    aisle = ["a4", "a5", "a6", lane_id("a4", "a5"), lane_id("a5", "a6")]
+    now = world.t_ms
+    reply = request(
+        fleet,
+        world,
+        evade=pb.EvadeHuman(
+            human_id="w1", windows=windows(aisle, now + 8000, now + 30000), robot_ids=["r1"]
+        ),
+    )
+    assert reply.ok, reply.error
+    refuge, first_plan = fleet.robots["r1"].goal, fleet.robots["r1"].plan_id
+    cycle(world, fleet, 3)
+    # The robot is slowed down (a worker close by): 3 s behind its plan.
+    states = world.robot_states()
+    states.robots[0].delay_ms = 3000
+    fleet.observe(states, [])
+    out = fleet.step(world.t_ms)
+    replans = [e.replan for e in out.events if e.WhichOneof("kind") == "replan"]
+    assert [(r.robot_id, r.cause) for r in replans] == [("r1", pb.REPLAN_CAUSE_EVASION)]
+    assert fleet.robots["r1"].evading and fleet.robots["r1"].goal == refuge
+    assert fleet.robots["r1"].plan_id != first_plan
+    plan = fleet.table.plans["r1"]
+    assert plan.steps[0].resource == world.robots["r1"].node or "|" in plan.steps[0].resource
+    assert plan.steps[0].enter_ms <= world.t_ms + 1000, "it is reserved from now on"
+    for command in out.commands:
+        world.apply_command(command)
+    for timed in out.plans:
+        assert world.apply_plan(timed)
+    world.step()
+    cycle(world, fleet, 80)
+    assert world.robots["r1"].node == refuge
+
+
 def test_evasion_is_all_or_nothing():
     _layout, world, fleet = setup({"r1": "a5"})
     cycle(world, fleet, 1)
