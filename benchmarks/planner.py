@@ -31,12 +31,22 @@ with 800 agents). ``speedup`` is the baseline's time over the route search's on 
 (median, and over their sum); both find the same arrival up to the baseline's 100 ms waiting
 grid (``same_arrival`` counts probes where they agree within it).
 
+**Goal bound, same run**: every probe is also planned (and timed the same way) by a table
+with :attr:`~services.fleet.planner.PlannerConfig.goal_bound` off sharing the same
+timelines: the route search as it was before the raised heuristic. ``no_goal_bound`` gives
+its times, how many probes got the very same plan, the same arrival, and the mean ratio of
+the plans' costs (with / without).
+
+**Targets** (issue #4): ``targets`` compares the wall-clock p95 to them, ``cpu_targets`` the
+CPU p95 (the steadier figure on a shared machine).
+
 Run: ``python -m benchmarks planner`` (or ``python -m benchmarks.planner``); writes
 ``benchmarks/results/planner.json``. About five minutes, mostly the baseline.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import heapq
 import random
@@ -188,16 +198,33 @@ def time_plan(
     return wall, cpu, outcome
 
 
+def _unbounded(table: ReservationTable) -> ReservationTable:
+    """A table sharing ``table``'s timelines and model whose route search has no goal bound."""
+    config = dataclasses.replace(table.config, goal_bound=False)
+    other = ReservationTable(table.graph, config, model=table.model)
+    other.timelines = table.timelines
+    return other
+
+
+def _steps(outcome: Any) -> Any:
+    if isinstance(outcome, NoPlan):
+        return None
+    return [(s.resource, s.enter_ms, s.exit_ms, s.action) for s in outcome.steps]
+
+
 def measure(
     table: ReservationTable, requests: list[PlanRequest], baseline_probes: int
 ) -> dict[str, Any]:
     """Time the planner and its route search on every probe, the space-time baseline on the
-    first ``baseline_probes``."""
+    first ``baseline_probes``, and the planner without the goal bound on every probe."""
     model = table.model
     lane_times = model.lane_times(ROUTE_SPEED)
     plan_ms, first_ms, cpu_ms, route_ms, base_ms, heur_ms = [], [], [], [], [], []
     route_exp, base_exp, cost_ratio = [], [], []
     same = capped = failed = 0
+    unbounded = _unbounded(table)
+    old_ms, old_cpu_ms, old_cost = [], [], []
+    same_plan = same_plan_arrival = old_failed = 0
     gc.collect()
     for k, request in enumerate(requests):
         started = time.perf_counter()
@@ -211,6 +238,14 @@ def measure(
             failed += 1
         else:
             cost_ratio.append(plan.cost_ms / max(1, plan.free_optimum_ms))
+        times, cpu, old = time_plan(unbounded, request)
+        old_ms.append(min(times))
+        old_cpu_ms.append(min(cpu))
+        old_failed += isinstance(old, NoPlan)
+        same_plan += _steps(plan) == _steps(old)
+        if not isinstance(plan, NoPlan) and not isinstance(old, NoPlan):
+            same_plan_arrival += plan.arrival_ms == old.arrival_ms
+            old_cost.append(plan.cost_ms / max(1, old.cost_ms))
         started = time.perf_counter()
         try:
             route = ftw_astar(model, lane_times, table.windows(request), table.query(request))
@@ -251,6 +286,16 @@ def measure(
         "cost_over_free_optimum_mean": round(statistics.fmean(cost_ratio), 3)
         if cost_ratio
         else None,
+        "no_goal_bound": {
+            "plan_ms": _quantiles(old_ms),
+            "plan_cpu_ms": _quantiles(old_cpu_ms),
+            "plan_failed": old_failed,
+            "same_plan": same_plan,
+            "same_arrival": same_plan_arrival,
+            "cost_ratio_mean": round(statistics.fmean(old_cost), 4) if old_cost else None,
+            "cost_ratio_max": round(max(old_cost), 3) if old_cost else None,
+            "cost_ratio_min": round(min(old_cost), 3) if old_cost else None,
+        },
     }
 
 
@@ -323,9 +368,12 @@ def movingai_run(size: int) -> dict[str, Any]:
 
 
 def _line(run: dict[str, Any]) -> str:
+    cpu, old = run["plan_cpu_ms"], run["no_goal_bound"]["plan_cpu_ms"]
     return (
         f"plan p50 {run['plan_ms']['p50']} ms, p95 {run['plan_ms']['p95']} ms, "
-        f"max {run['plan_ms']['max']} ms; route search {run['route_ms']['p50']} ms vs "
+        f"max {run['plan_ms']['max']} ms; CPU p50/p95/max {cpu['p50']}/{cpu['p95']}/"
+        f"{cpu['max']} ms (no goal bound {old['p50']}/{old['p95']}/{old['max']}); "
+        f"route search {run['route_ms']['p50']} ms vs "
         f"space-time A* {run['baseline_ms']['p50']} ms (x{run['speedup_p50']})"
     )
 
@@ -356,6 +404,15 @@ def main() -> dict[str, Any]:
             if "skipped" not in large["800"]
             else None,
             "speedup_at_50": [runs["50"]["speedup_p50"], 20.0],
+        },
+        "cpu_targets": {
+            "p95_ms_at_50": [runs["50"]["plan_cpu_ms"]["p95"], 5.0],
+            "p95_ms_at_800": [large["800"]["plan_cpu_ms"]["p95"], 50.0]
+            if "skipped" not in large["800"]
+            else None,
+        },
+        "cpu_latency_ms_no_goal_bound": {
+            k: r["no_goal_bound"]["plan_cpu_ms"] for k, r in measured.items()
         },
         "seed": SEED,
         "default": runs,

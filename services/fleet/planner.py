@@ -72,9 +72,12 @@ Transition = tuple[int, int, bool, bool, bool]
 needs the robot exactly on its profile, leaves it exactly on its profile)."""
 
 _Around = tuple[
-    tuple[Windows, Windows], tuple[Windows, Windows], tuple[tuple[Transition, ...], ...]
+    tuple[Windows, Windows],
+    tuple[Windows, Windows],
+    tuple[tuple[tuple[Transition, ...], ...], tuple[tuple[Transition, ...], ...]],
 ]
-"""Timing search, per route position: lane windows, next node windows, allowed transitions."""
+"""Timing search, per route position: lane windows, next node windows, and the allowed
+transitions per level for a robot off and exactly on its profile."""
 
 Spans = Mapping[str, Sequence[tuple[int, int]]]
 """Time spans ``[start, end)`` in ms per resource."""
@@ -113,6 +116,10 @@ class PlannerConfig:
     """Search budget (states expanded per search) when the request does not give one."""
     route_speeds: tuple[float, ...] = (0.8, 0.55)
     """Route searches to try, as fractions of the top speed (then stop-and-go)."""
+    goal_bound: bool = True
+    """Route search: raise the heuristic to the first time the goal can be reached at all
+    (:func:`goal_arrivals`). Same arrival either way; far fewer states expanded when the goal
+    is taken for a while, but equally early routes may be broken differently."""
     slack_tolerance_ms: int = 100
     """Timing search: drop a moving label if another arrives no later and can be shifted at
     most this much less late (0: exact dominance)."""
@@ -538,7 +545,8 @@ class Query:
 
     ``ready_ms``: the earliest departure from the start (after a start action);
     ``goal_dwell_ms``: how long the goal must stay free after arrival; ``deadline``:
-    ``time.perf_counter()`` value after which the search gives up.
+    ``time.perf_counter()`` value after which the search gives up; ``goal_bound``: see
+    :attr:`PlannerConfig.goal_bound`.
     """
 
     owner: str
@@ -552,6 +560,7 @@ class Query:
     max_expansions: int = 100_000
     deadline: float | None = None
     slack_ms: int = 0
+    goal_bound: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -588,6 +597,50 @@ def _origin(model: MotionModel, query: Query) -> str:
     return a if b == query.heading_to else b
 
 
+def goal_arrivals(
+    source: WindowSource,
+    moves: Sequence[_Move],
+    goal: str,
+    dwell_ms: int,
+    slowed: Collection[str] = frozenset(),
+) -> tuple[list[int], list[int], int]:
+    """When a route search can possibly arrive at ``goal``: ``(los, his, open_from)``.
+
+    An arrival ``a`` needs a goal window holding ``[a, a + dwell_ms]`` and one lane into the
+    goal (``moves``: the goal's moves, each lane with its route-search options) free for
+    ``[a - d, a)``; the next node's own window is not checked, so this is a superset of the
+    real arrivals. Returned as the sorted disjoint ranges ``[los[k], his[k]]``, and the time
+    from which every arrival passes (``FOREVER`` if none), for the heuristic of
+    :func:`ftw_astar`."""
+    g_starts, g_lasts = source.get(goal, False)
+    spans: list[tuple[int, int]] = []
+    for _, lane, options, single in moves:
+        for duration, fast in options if lane in slowed else single:
+            l_starts, l_lasts = source.get(lane, fast)
+            for g_start, g_last in zip(g_starts, g_lasts, strict=True):
+                latest = g_last - dwell_ms
+                if latest < g_start:
+                    continue
+                k = bisect.bisect_left(l_lasts, g_start)
+                while k < len(l_starts) and l_starts[k] + duration <= latest:
+                    lo = max(g_start, l_starts[k] + duration)
+                    hi = min(latest, l_lasts[k])
+                    if lo <= hi:
+                        spans.append((lo, hi))
+                    k += 1
+    spans.sort()
+    los: list[int] = []
+    his: list[int] = []
+    for lo, hi in spans:
+        if his and lo <= his[-1] + 1:
+            his[-1] = max(his[-1], hi)
+        else:
+            los.append(lo)
+            his.append(hi)
+    open_from = los[-1] if los and his[-1] >= FOREVER // 2 else FOREVER
+    return los, his, open_from
+
+
 def ftw_astar(
     model: MotionModel, lane_times: LaneTimes, source: WindowSource, query: Query
 ) -> Route:
@@ -597,6 +650,14 @@ def ftw_astar(
     standing in ``[arrive, last]``, a move departs at the earliest ``t >= ready`` with the
     lane free for ``[t, t + d)`` (plus margin) and the next node's window holding ``t + d``.
     Optimal for one robot given the reservations (no waiting on lanes). Raises NoPlan.
+
+    The heuristic is the reservation-free travel time ``h`` to the goal, raised to the earliest
+    time the goal can be reached at all (:func:`goal_arrivals`): ``f = max(t + h, first
+    possible goal arrival >= t + h)``, admissible as both are lower bounds. Where the goal is
+    taken for a while (a robot parked on it, traffic on its lanes), every state would
+    otherwise have ``f`` below the real arrival and be expanded; raised, they tie at that
+    arrival, and ties go to the state nearest the goal (smaller ``h``), so the search walks
+    straight there. A state from which the goal cannot be reached in time is not queued.
     """
     dist = model.distances(query.goal)
     rate = lane_times.ms_per_m
@@ -626,6 +687,16 @@ def ftw_astar(
     h0 = int(dist[start] * rate)
     heap = [(query.start_ms + h0, h0, query.start_ms, key0, last, query.ready_ms)]
     push, pop, bisect_left = heapq.heappush, heapq.heappop, bisect.bisect_left
+    if start == goal or not query.goal_bound:
+        # (the start state itself may be the goal, reached by no lane: no raised heuristic)
+        arrive_los: list[int] = []
+        arrive_his: list[int] = []
+        open_from = -FOREVER
+    else:
+        arrive_los, arrive_his, open_from = goal_arrivals(
+            source, adjacency[goal], goal, dwell, slowed
+        )
+    bisect_right = bisect.bisect_right
     expansions = 0
     while heap:
         _, _, arrive, key, last, ready = pop(heap)
@@ -654,6 +725,7 @@ def ftw_astar(
             if found is None:
                 found = plain[nxt] = windows(nxt, False)
             n_starts, n_lasts = found
+            n_count = len(n_starts)
             h = -1
             for duration, fast in options if lane in slowed else single:
                 cache = fast_windows if fast else plain
@@ -661,20 +733,27 @@ def ftw_astar(
                 if found is None:
                     found = cache[lane] = windows(lane, fast)
                 l_starts, l_lasts = found
+                l_count = len(l_starts)
                 i = bisect_left(l_lasts, ready + duration)
-                while i < len(l_starts) and l_starts[i] <= last:
-                    t_lo = l_starts[i] if l_starts[i] > ready else ready
+                while i < l_count:
+                    t_lo = l_starts[i]
+                    if t_lo > last:
+                        break
                     t_hi = l_lasts[i] - duration
+                    i += 1
+                    if t_lo < ready:
+                        t_lo = ready
                     if t_hi > last:
                         t_hi = last
-                    i += 1
                     if t_lo > t_hi:
                         continue
                     reach_lo = t_lo + duration
                     reach_hi = t_hi + duration
                     j = bisect_left(n_lasts, reach_lo)
-                    while j < len(n_starts) and n_starts[j] <= reach_hi:
+                    while j < n_count:
                         n_start = n_starts[j]
+                        if n_start > reach_hi:
+                            break
                         reach = reach_lo if reach_lo > n_start else n_start
                         new = (nxt, n_start)
                         old = labels.get(new)
@@ -682,7 +761,15 @@ def ftw_astar(
                             labels[new] = (reach, key, lane, reach - duration)
                             if h < 0:
                                 h = int(d_next * rate)
-                            push(heap, (reach + h, h, reach, new, n_lasts[j], reach))
+                            f = reach + h
+                            if f < open_from:  # raise f to the first possible goal arrival
+                                k = bisect_right(arrive_los, f) - 1
+                                if k < 0 or f > arrive_his[k]:
+                                    if k + 1 == len(arrive_los):
+                                        j += 1
+                                        continue  # the goal cannot be reached from here
+                                    f = arrive_los[k + 1]
+                            push(heap, (f, h, reach, new, n_lasts[j], reach))
                         j += 1
     raise NoPlan(owner, "no route in the free time windows", expansions)
 
@@ -828,35 +915,41 @@ def retime(
             if i == 0 and query.heading_to is not None:
                 # a robot caught mid-lane is timed from rest and stops at the lane's end
                 allowed = tuple(tuple(t for t in row if not t[0]) for row in allowed)
+            # Indexed by ``exact``: a robot off its profile cannot take full-rate transitions.
+            loose = tuple(tuple(t for t in row if not t[3]) for row in allowed)
             near = around[i] = (
                 (get(lane, False), get(lane, True)),
                 (get(nxt, False), get(nxt, True)),
-                allowed,
+                (loose, allowed),
             )
-        lane_windows, node_windows, allowed = near
+        lane_windows, node_windows, by_profile = near
         next_row = stops[i + 1][0]
         dep_lo = label.ready if label.level == 0 else label.lo
         dep_hi = label.hi
-        on_profile = label.exact
         index = i + 1
-        for level, duration, fast, needs_exact, exact in allowed[label.level]:
-            if needs_exact and not on_profile:
-                continue
+        for level, duration, fast, _, exact in by_profile[label.exact][label.level]:
             l_starts, l_lasts = lane_windows[fast]
             n_starts, n_lasts = node_windows[fast_level[level]]
+            l_count, n_count = len(l_starts), len(n_starts)
             a = bisect_left(l_lasts, dep_lo + duration)
-            while a < len(l_starts) and l_starts[a] <= dep_hi:
-                t_lo = l_starts[a] if l_starts[a] > dep_lo else dep_lo
+            while a < l_count:
+                t_lo = l_starts[a]
+                if t_lo > dep_hi:
+                    break
                 t_hi = l_lasts[a] - duration
+                a += 1
+                if t_lo < dep_lo:
+                    t_lo = dep_lo
                 if t_hi > dep_hi:
                     t_hi = dep_hi
-                a += 1
                 if t_lo > t_hi:
                     continue
                 a_lo, a_hi = t_lo + duration, t_hi + duration
                 b = bisect_left(n_lasts, a_lo)
-                while b < len(n_starts) and n_starts[b] <= a_hi:
+                while b < n_count:
                     n_start = n_starts[b]
+                    if n_start > a_hi:
+                        break
                     lo = a_lo if a_lo > n_start else n_start
                     b += 1
                     if level == 0:
@@ -875,15 +968,23 @@ def retime(
                         if group is None:
                             group = passing[state] = []
                         else:
-                            if any(o.lo <= lo and o.hi + slack >= hi for o in group):
-                                continue
-                            kept = []
+                            dominated = beaten = False
                             for other in group:
+                                if other.lo <= lo and other.hi + slack >= hi:
+                                    dominated = True
+                                    break
                                 if lo <= other.lo and hi + slack >= other.hi:
-                                    other.alive = False
-                                else:
-                                    kept.append(other)
-                            group[:] = kept
+                                    beaten = True
+                            if dominated:
+                                continue
+                            if beaten:
+                                kept = []
+                                for other in group:
+                                    if lo <= other.lo and hi + slack >= other.hi:
+                                        other.alive = False
+                                    else:
+                                        kept.append(other)
+                                group[:] = kept
                         new = _Label(index, level, exact, lo, hi, label, duration)
                         group.append(new)
                     push(heap, (lo + next_row[level], -lo, next(counter), new))
@@ -1076,6 +1177,7 @@ class ReservationTable:
             max_expansions=request.max_expansions or self.config.max_expansions,
             deadline=deadline,
             slack_ms=self.config.slack_tolerance_ms,
+            goal_bound=self.config.goal_bound,
         )
 
     def _action_time(self, action: int) -> int:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import bisect
 import contextlib
+import dataclasses
 import heapq
 import itertools
 import random
@@ -25,6 +27,7 @@ from services.fleet.planner import (
     ReservationConflict,
     ReservationTable,
     ftw_astar,
+    goal_arrivals,
     retime,
     to_timed_plan,
 )
@@ -231,6 +234,78 @@ def test_ftw_astar_finds_the_space_time_optimum(seed, speed_factor):
     except NoPlan:
         found = None
     assert found == expected
+
+
+def parked_goal_instance(seed: int):
+    """:func:`random_instance` with the probe's goal taken for a while (a robot parked on it
+    or a block), so that the route search's goal bound matters."""
+    table, blocks, request = random_instance(seed)
+    rng = random.Random(seed + 1)
+    start = request.start_ms + 100 * rng.randint(0, 20)
+    end = start + 100 * rng.randint(10, 120)
+    if rng.random() < 0.5:
+        with contextlib.suppress(ReservationConflict):
+            table.park("parked", request.goal, start, end)
+    else:
+        table.block("human:g", request.goal, start, end)
+        blocks.append((request.goal, start, end))
+    return table, blocks, request
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 10**6), st.sampled_from([1.0, 0.55, None]), st.booleans())
+def test_the_goal_bound_keeps_the_route_search_optimal(seed, speed_factor, bound):
+    """With and without the raised heuristic the route search finds the brute-force optimum
+    when the goal is taken for a while."""
+    table, blocks, request = parked_goal_instance(seed)
+    model = table.model
+    query = dataclasses.replace(table.query(request), goal_bound=bound)
+    lane_times = model.lane_times(speed_factor)
+    busy = busy_spans(table, request.owner, blocks)
+    horizon = max((e for spans in busy.values() for _, e in spans), default=0) + 60_000
+    expected = brute_force_route(
+        model,
+        lane_times,
+        busy,
+        request.start,
+        request.goal,
+        request.start_ms,
+        query.goal_dwell_ms,
+        table.config.margin_ms,
+        horizon,
+    )
+    try:
+        found = ftw_astar(model, lane_times, table.windows(request), query).arrival_ms
+    except NoPlan:
+        found = None
+    assert found == expected
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 10**6), st.sampled_from([1.0, 0.55, None]))
+def test_goal_arrivals_hold_every_arrival_a_lane_into_the_goal_allows(seed, speed_factor):
+    """Every arrival time (on the instance's 100 ms grid) at which some lane into the goal and
+    the goal with its dwell are free, checked on the other plans' steps directly, lies in
+    one of the ranges :func:`goal_arrivals` gives (so the raised heuristic is admissible)."""
+    table, blocks, request = parked_goal_instance(seed)
+    model, query = table.model, table.query(request)
+    lane_times = model.lane_times(speed_factor)
+    source = table.windows(request)
+    margin = table.config.margin_ms
+    moves = model.adjacency(lane_times)[request.goal]
+    los, his, open_from = goal_arrivals(source, moves, request.goal, query.goal_dwell_ms)
+    assert all(lo <= hi for lo, hi in zip(los, his, strict=True))
+    assert all(hi < lo for hi, lo in zip(his, los[1:], strict=False))
+    busy = busy_spans(table, request.owner, blocks)
+    horizon = max((e for spans in busy.values() for _, e in spans), default=0) + 5_000
+    for t in range(0, horizon, 100):
+        if not _free(busy, request.goal, t, t + query.goal_dwell_ms + margin):
+            continue
+        for _, lane, options, _ in moves:
+            d = options[0][0]
+            if _free(busy, lane, t - d, t + margin):
+                k = bisect.bisect_right(los, t) - 1
+                assert t >= open_from or (k >= 0 and t <= his[k]), (t, lane, los, his)
 
 
 @settings(max_examples=150, deadline=None)
