@@ -8,16 +8,16 @@ is started by the application's lifespan and stopped at shutdown. OpenAPI is at 
 from __future__ import annotations
 
 import logging
-import sqlite3
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.common.errors import ConfigError
 from services.common.keys import Keys
@@ -25,7 +25,7 @@ from services.common.layout import layout_to_dict, load_layout
 from services.gateway.api import events, health, humans, orders, robots, stream
 from services.gateway.api.deps import FieldError, Gateway, error_body
 from services.gateway.bridge import Bridge, BusBridge
-from services.gateway.db import Database, DatabaseError
+from services.gateway.db import Database, DatabaseError, driver_errors
 from services.gateway.ingest import Ingest
 from services.gateway.live import LiveState
 from services.gateway.metrics import GatewayMetrics
@@ -34,6 +34,8 @@ from services.gateway.store import Store
 
 log = logging.getLogger("aisle.gateway")
 STATIC = Path(__file__).resolve().with_name("static")
+MAX_BODY_BYTES = 64 * 1024
+"""The largest request body accepted (an order or an assignment is well under 1 KiB)."""
 
 DESCRIPTION = """\
 The REST API of aisle: orders and human assignments, the live warehouse, health and metrics.
@@ -51,7 +53,7 @@ def create_app(settings: GatewaySettings, bridge: Bridge | None = None) -> FastA
     db = Database(settings.database)
     applied = db.migrate()
     if applied:
-        log.info("database migrated", extra={"path": db.path, "version": db.version})
+        log.info("database migrated", extra={"database": db.name, "version": db.version})
     store = Store(db)
     live = LiveState(events_kept=settings.events_kept)
     metrics = GatewayMetrics()
@@ -90,6 +92,7 @@ def create_app(settings: GatewaySettings, bridge: Bridge | None = None) -> FastA
         docs_url="/docs",
     )
     app.state.gateway = gw
+    app.add_middleware(BodyLimit, limit=MAX_BODY_BYTES)
     for module in (orders, humans, robots, events, stream, health):
         app.include_router(module.router)
     _install_error_handlers(app)
@@ -100,6 +103,48 @@ def create_app(settings: GatewaySettings, bridge: Bridge | None = None) -> FastA
         return FileResponse(STATIC / "index.html", media_type="text/html")
 
     return app
+
+
+class BodyLimit:
+    """ASGI middleware: a request body over ``limit`` bytes is answered with a ``413``.
+
+    A declared ``Content-Length`` over the limit is refused before anything is read; a body
+    sent without one is counted as it arrives and refused once it passes the limit.
+    """
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Pass the request on, its body metered."""
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope["headers"]).get(b"content-length", b"0")
+        if declared.isdigit() and int(declared) > self.limit:
+            await self._too_large()(scope, receive, send)
+            return
+        received = 0
+
+        async def metered() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.limit:
+                    # FastAPI passes an HTTPException raised while reading the body through.
+                    raise HTTPException(413, detail=self._message())
+            return message
+
+        await self.app(scope, metered, send)
+
+    def _message(self) -> str:
+        return f"request body larger than {self.limit} bytes"
+
+    def _too_large(self) -> JSONResponse:
+        return JSONResponse(
+            {"detail": self._message(), "message": "request body too large"}, status_code=413
+        )
 
 
 def _install_error_handlers(app: FastAPI) -> None:
@@ -127,8 +172,9 @@ def _install_error_handlers(app: FastAPI) -> None:
         body = error_body([{"loc": list(exc.loc), "msg": exc.msg, "type": exc.kind}])
         return JSONResponse(body, status_code=exc.status_code)
 
-    @app.exception_handler(DatabaseError)
-    @app.exception_handler(sqlite3.Error)
     async def database_down(_request: Request, exc: Exception) -> JSONResponse:
         log.error("database error", extra={"error": str(exc)[:200]})
         return JSONResponse({"detail": "the database is unavailable"}, status_code=503)
+
+    for error in (DatabaseError, *driver_errors()):
+        app.add_exception_handler(error, database_down)

@@ -1,5 +1,5 @@
 """aisle gateway: the REST API (orders, human assignments, robots, layout, events), the
-durable store of orders (SQLite), the live dashboard at / and health and metrics.
+durable store of orders (SQLite or PostgreSQL), the live dashboard at / and health and metrics.
 
 Mutating endpoints need 'Authorization: Bearer <token>' with AISLE_API_TOKEN; without it a
 token is generated and printed at start. OpenAPI at /docs; see docs/gateway.md.
@@ -19,8 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, help="HTTP port (AISLE_PORT, default 8000)")
     parser.add_argument(
         "--database-url",
-        help="sqlite:///relative.db or sqlite:////abs.db (AISLE_DATABASE_URL, "
-        "default sqlite:///.aisle/{site}/gateway.db)",
+        help="sqlite:///relative.db, sqlite:////abs.db or postgresql://user@host/db "
+        "(AISLE_DATABASE_URL, default sqlite:///.aisle/{site}/gateway.db)",
     )
     parser.add_argument("--layout", help="warehouse layout, the simulator's (default 'default')")
 

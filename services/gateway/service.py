@@ -17,6 +17,7 @@ from pydantic import SecretStr
 
 from services.common.logs import setup_logging
 from services.gateway.app import create_app
+from services.gateway.db import redacted
 from services.gateway.settings import GatewaySettings
 
 log = logging.getLogger("aisle.gateway")
@@ -59,7 +60,7 @@ def run_gateway(settings: GatewaySettings) -> int:
         extra={
             "url": f"http://{settings.host}:{settings.port}",
             "site": settings.site,
-            "database": settings.database,
+            "database": redacted(settings.database),
             "connect": settings.connect,
         },
     )

@@ -8,7 +8,7 @@ variable                  meaning                                        default
 ``AISLE_HOST``            HTTP address to bind                           ``127.0.0.1``
 ``AISLE_PORT``            HTTP port                                      ``8000``
 ``AISLE_API_TOKEN``       bearer token of the mutating endpoints         generated and printed
-``AISLE_DATABASE_URL``    ``sqlite:///relative.db``, ``sqlite:////abs``  ``sqlite:///.aisle/{site}/gateway.db``
+``AISLE_DATABASE_URL``    ``sqlite:///rel.db``, ``postgresql://u@h/db``  ``sqlite:///.aisle/{site}/gateway.db``
 ``AISLE_LAYOUT``          the warehouse layout (the simulator's)         ``default``
 ``AISLE_EVENTS_KEPT``     recent bus events kept in memory               ``2000``
 ========================  =============================================  ========================
@@ -35,7 +35,8 @@ class GatewaySettings(ServiceSettings):
         None, description="bearer token required by mutating endpoints (default: generated)"
     )
     database_url: str = Field(
-        DEFAULT_DATABASE_URL, description="SQLite database: sqlite:///relative or sqlite:////abs"
+        DEFAULT_DATABASE_URL,
+        description="sqlite:///relative, sqlite:////abs or postgresql://user:password@host/db",
     )
     layout: str = Field("default", description="the warehouse layout (the simulator's)")
     events_kept: int = Field(2000, ge=10, le=1_000_000, description="recent events kept in memory")

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sqlite3
 import threading
 import time
 import uuid
@@ -30,7 +29,7 @@ from typing import Any
 
 from services.common.errors import AisleError
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
-from services.gateway.db import Database
+from services.gateway.db import Connection, Database
 
 STATUS_NAMES: dict[int, str] = {
     pb.ORDER_STATUS_CODE_QUEUED: "queued",
@@ -88,6 +87,11 @@ def request_hash(body: dict[str, Any]) -> str:
     """A stable hash of a request body (to tell a retry from a different request)."""
     text = json.dumps(body, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def storable(*values: str | None) -> bool:
+    """Whether every value can be stored, and so found (PostgreSQL text holds no NUL)."""
+    return not any(value is not None and "\x00" in value for value in values)
 
 
 def new_id(prefix: str) -> str:
@@ -183,9 +187,10 @@ class Store:
         now = time.time()
         with self.db.transaction() as conn:
             cursor = conn.execute(
-                "INSERT OR IGNORE INTO orders (id, rack, sku, quantity, station, priority,"
+                "INSERT INTO orders (id, rack, sku, quantity, station, priority,"
                 " source, status, created_ms, created_at, updated_at)"
-                " VALUES (?, ?, ?, ?, ?, ?, 'bus', 'accepted', ?, ?, ?)",
+                " VALUES (?, ?, ?, ?, ?, ?, 'bus', 'accepted', ?, ?, ?)"
+                " ON CONFLICT DO NOTHING",
                 (
                     order.id,
                     order.rack,
@@ -230,8 +235,9 @@ class Store:
             else:
                 current, rack, station = row["status"], row["rack"], row["station"]
             cursor = conn.execute(
-                "INSERT OR IGNORE INTO order_log (order_id, status, robot, reason, source, seq,"
-                " sim_ms, at, dedup) VALUES (?, ?, ?, ?, 'fleet', ?, ?, ?, ?)",
+                "INSERT INTO order_log (order_id, status, robot, reason, source, seq,"
+                " sim_ms, at, dedup) VALUES (?, ?, ?, ?, 'fleet', ?, ?, ?, ?)"
+                " ON CONFLICT DO NOTHING",
                 (
                     status.order_id,
                     name,
@@ -276,6 +282,8 @@ class Store:
         other open order is marked ``cancel_requested`` until the fleet confirms. Raises
         :class:`NotFound` or :class:`AlreadyFinished`.
         """
+        if not storable(order_id):
+            raise NotFound(f"unknown order id {order_id!r}")
         now = time.time()
         with self.db.transaction() as conn:
             row = conn.execute("SELECT status FROM orders WHERE id = ?", (order_id,)).fetchone()
@@ -325,6 +333,8 @@ class Store:
 
     def get_order(self, order_id: str) -> dict[str, Any] | None:
         """One order with its status log, or None."""
+        if not storable(order_id):
+            return None
         with self.db.transaction() as conn:
             return self._order(conn, order_id, with_log=True)
 
@@ -332,6 +342,8 @@ class Store:
         self, where: OrderFilter, offset: int = 0, limit: int = 50
     ) -> tuple[list[dict[str, Any]], int]:
         """A page of orders (newest first) matching ``where``, and how many match in all."""
+        if not storable(where.station, where.robot, *where.statuses):
+            return [], 0
         clauses: list[str] = []
         params: list[Any] = []
         if where.statuses:
@@ -347,7 +359,7 @@ class Store:
                 clauses.append(clause)
                 params.append(value)
         sql_where = f"WHERE {' AND '.join(clauses)}" if clauses else ""
-        total = self.db.query(f"SELECT count(*) FROM orders {sql_where}", params)[0][0]
+        total = self.db.query(f"SELECT count(*) AS n FROM orders {sql_where}", params)[0]["n"]
         rows = self.db.query(
             f"SELECT * FROM orders {sql_where} ORDER BY created_at DESC, id DESC LIMIT ? OFFSET ?",
             [*params, limit, offset],
@@ -419,8 +431,9 @@ class Store:
         kind = {pb.ASSIGNMENT_KIND_PICK: "pick", pb.ASSIGNMENT_KIND_MAINTENANCE: "maintenance"}
         with self.db.transaction() as conn:
             cursor = conn.execute(
-                "INSERT OR IGNORE INTO assignments (id, human, kind, target, dwell_s, source,"
-                " status, created_at, updated_at) VALUES (?, ?, ?, ?, ?, 'bus', 'sent', ?, ?)",
+                "INSERT INTO assignments (id, human, kind, target, dwell_s, source,"
+                " status, created_at, updated_at) VALUES (?, ?, ?, ?, ?, 'bus', 'sent', ?, ?)"
+                " ON CONFLICT DO NOTHING",
                 (
                     assignment.id,
                     assignment.human_id,
@@ -462,6 +475,8 @@ class Store:
 
     def get_assignment(self, assignment_id: str) -> dict[str, Any] | None:
         """One assignment, or None."""
+        if not storable(assignment_id):
+            return None
         rows = self.db.query("SELECT * FROM assignments WHERE id = ?", (assignment_id,))
         return _assignment_dict(rows[0]) if rows else None
 
@@ -469,6 +484,8 @@ class Store:
         self, human: str | None = None, statuses: Sequence[str] = (), limit: int = 50
     ) -> list[dict[str, Any]]:
         """Assignments (newest first), of one worker and / or in some statuses."""
+        if not storable(human, *statuses):
+            return []
         clauses, params = [], []
         if human is not None:
             clauses.append("human = ?")
@@ -486,7 +503,7 @@ class Store:
     # helpers -------------------------------------------------------------------------------
     @staticmethod
     def _log(
-        conn: sqlite3.Connection,
+        conn: Connection,
         order_id: str,
         status: str,
         robot: str,
@@ -501,9 +518,7 @@ class Store:
         )
 
     @staticmethod
-    def _order(
-        conn: sqlite3.Connection, order_id: str, with_log: bool = False
-    ) -> dict[str, Any] | None:
+    def _order(conn: Connection, order_id: str, with_log: bool = False) -> dict[str, Any] | None:
         row = conn.execute("SELECT * FROM orders WHERE id = ?", (order_id,)).fetchone()
         if row is None:
             return None
@@ -552,7 +567,7 @@ def order_message(order: dict[str, Any]) -> pb.Order:
     )
 
 
-def _order_dict(row: sqlite3.Row) -> dict[str, Any]:
+def _order_dict(row: Any) -> dict[str, Any]:
     return {
         "id": row["id"],
         "rack": row["rack"],
@@ -571,7 +586,7 @@ def _order_dict(row: sqlite3.Row) -> dict[str, Any]:
     }
 
 
-def _assignment_dict(row: sqlite3.Row) -> dict[str, Any]:
+def _assignment_dict(row: Any) -> dict[str, Any]:
     return {
         "id": row["id"],
         "human": row["human"],

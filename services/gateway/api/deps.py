@@ -96,6 +96,7 @@ AUTH_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 BODY_RESPONSES: dict[int | str, dict[str, Any]] = {
     400: {"description": "malformed JSON body", "model": ErrorOut},
+    413: {"description": "request body over 64 KiB", "model": ErrorOut},
     422: {
         "description": "invalid or unknown values; `detail[].loc` names the field",
         "model": ErrorOut,
@@ -112,6 +113,7 @@ IdempotencyKey = Annotated[
         alias="Idempotency-Key",
         min_length=1,
         max_length=200,
+        pattern=r"^[^\x00-\x1f\x7f]+$",
         description="retry-safe key: the same key and body return the same resource",
     ),
 ]

@@ -65,7 +65,24 @@ def _check_order(gw: Gateway, body: OrderIn) -> None:
     status_code=202,
     response_model=OrderAccepted,
     dependencies=[Depends(require_token)],
-    responses={**AUTH_RESPONSES, **BODY_RESPONSES, **IDEMPOTENCY_RESPONSES},
+    responses={
+        202: {
+            "description": "stored; the order's id and status",
+            "links": {
+                "GetOrder": {
+                    "operationId": "get_order",
+                    "parameters": {"order_id": "$response.body#/id"},
+                },
+                "CancelOrder": {
+                    "operationId": "cancel_order",
+                    "parameters": {"order_id": "$response.body#/id"},
+                },
+            },
+        },
+        **AUTH_RESPONSES,
+        **BODY_RESPONSES,
+        **IDEMPOTENCY_RESPONSES,
+    },
     summary="Place an order (a rack, or a SKU and quantity)",
 )
 def create_order(
@@ -162,6 +179,7 @@ def list_orders(
 
 @router.get(
     "/{order_id}",
+    operation_id="get_order",
     response_model=OrderOut,
     responses={404: {"description": "no such order", "model": ErrorOut}},
     summary="One order with its status log",
@@ -176,6 +194,7 @@ def get_order(gw: GatewayDep, order_id: str) -> OrderOut:
 
 @router.post(
     "/{order_id}/cancel",
+    operation_id="cancel_order",
     status_code=202,
     response_model=OrderOut,
     dependencies=[Depends(require_token)],

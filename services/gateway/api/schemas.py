@@ -7,6 +7,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+NO_NUL = r"^[^\x00]*$"
+"""Free text that is stored: no NUL character (PostgreSQL text cannot hold one)."""
+
 
 def utc(timestamp: float) -> datetime:
     """A unix timestamp as an aware UTC datetime."""
@@ -109,7 +112,7 @@ class CancelIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    reason: str = Field("cancelled by the API", max_length=500)
+    reason: str = Field("cancelled by the API", max_length=500, pattern=NO_NUL)
 
 
 # ---------------------------------------------------------------------------------- humans
@@ -249,7 +252,7 @@ class CommandIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    reason: str = Field("", max_length=500)
+    reason: str = Field("", max_length=500, pattern=NO_NUL)
 
 
 class CommandOut(BaseModel):

@@ -13,12 +13,18 @@ let view = { scale: 20, ox: 20, oy: 20, maxY: 0 };
 
 function px(x, y) { return [view.ox + x * view.scale, view.oy + (view.maxY - y) * view.scale]; }
 
+const resourceXY = new Map();
 function nodeXY(resource) {
-  // A node id, or "a|b" for a lane: its midpoint.
-  const parts = resource.split("|");
-  const ns = parts.map((p) => state.nodes[p]).filter(Boolean);
-  if (!ns.length) return null;
-  return [ns.reduce((s, n) => s + n.x, 0) / ns.length, ns.reduce((s, n) => s + n.y, 0) / ns.length];
+  // A node id, or "a|b" for a lane: its midpoint. Memoised: plans name the same few
+  // hundred resources over and over, and each is looked up on every frame.
+  let xy = resourceXY.get(resource);
+  if (xy !== undefined) return xy;
+  const ns = resource.split("|").map((p) => state.nodes[p]).filter(Boolean);
+  xy = ns.length
+    ? [ns.reduce((s, n) => s + n.x, 0) / ns.length, ns.reduce((s, n) => s + n.y, 0) / ns.length]
+    : null;
+  resourceXY.set(resource, xy);
+  return xy;
 }
 
 async function loadLayout() {
@@ -32,6 +38,8 @@ async function loadLayout() {
   view.ox = 20 - Math.min(...xs) * view.scale;
   view.maxY = Math.max(...ys);
   view.oy = 20;
+  resourceXY.clear();
+  floor = drawFloor();
   draw();
 }
 
@@ -51,40 +59,67 @@ function polyline(points, colour, width, dash) {
   ctx.restore();
 }
 
+let floor = null;
+function drawFloor() {
+  // What never moves (lanes, stations, queues, chargers, goal zones), drawn once onto a
+  // canvas of its own that every frame starts from.
+  const layer = document.createElement("canvas");
+  layer.width = canvas.width; layer.height = canvas.height;
+  const g = layer.getContext("2d"), s = view.scale, layout = state.layout;
+  g.strokeStyle = "#e0e0e0"; g.lineWidth = 1;
+  g.beginPath();
+  for (const [a, b] of layout.lanes) {
+    const na = state.nodes[a], nb = state.nodes[b];
+    if (!na || !nb) continue;
+    const [x1, y1] = px(na.x, na.y), [x2, y2] = px(nb.x, nb.y);
+    g.moveTo(x1, y1); g.lineTo(x2, y2);
+  }
+  g.stroke();
+  for (const n of layout.nodes) {
+    const colour = KIND_COLOUR[n.kind];
+    if (!colour) continue;
+    const [x, y] = px(n.x, n.y);
+    g.fillStyle = colour; g.fillRect(x - s * 0.3, y - s * 0.3, s * 0.6, s * 0.6);
+  }
+  g.strokeStyle = "#2e7d32";
+  for (const id of layout.human_goals) {
+    const n = state.nodes[id]; if (!n) continue;
+    const [x, y] = px(n.x, n.y);
+    g.strokeRect(x - s * 0.4, y - s * 0.4, s * 0.8, s * 0.8);
+  }
+  return layer;
+}
+
 function draw() {
   const layout = state.layout;
   ctx.clearRect(0, 0, canvas.width, canvas.height);
   if (!layout) return;
   const s = view.scale;
-  ctx.strokeStyle = "#e0e0e0"; ctx.lineWidth = 1;
-  for (const [a, b] of layout.lanes) {
-    const na = state.nodes[a], nb = state.nodes[b];
-    const [x1, y1] = px(na.x, na.y), [x2, y2] = px(nb.x, nb.y);
-    ctx.beginPath(); ctx.moveTo(x1, y1); ctx.lineTo(x2, y2); ctx.stroke();
-  }
-  for (const n of layout.nodes) {
-    const colour = KIND_COLOUR[n.kind];
-    if (!colour) continue;
-    const [x, y] = px(n.x, n.y);
-    ctx.fillStyle = colour; ctx.fillRect(x - s * 0.3, y - s * 0.3, s * 0.6, s * 0.6);
-  }
-  for (const g of layout.human_goals) {
-    const n = state.nodes[g]; if (!n) continue;
-    const [x, y] = px(n.x, n.y);
-    ctx.strokeStyle = "#2e7d32"; ctx.strokeRect(x - s * 0.4, y - s * 0.4, s * 0.8, s * 0.8);
-  }
+  ctx.drawImage(floor, 0, 0);
+  ctx.fillStyle = "#c9a46a";
   for (const rack of Object.values(state.racks)) {
-    if (rack.carried_by || !state.nodes[rack.node]) continue;
-    const n = state.nodes[rack.node], [x, y] = px(n.x, n.y);
-    ctx.fillStyle = "#c9a46a"; ctx.fillRect(x - s * 0.35, y - s * 0.35, s * 0.7, s * 0.7);
+    const n = state.nodes[rack.node];
+    if (rack.carried_by || !n) continue;
+    const [x, y] = px(n.x, n.y);
+    ctx.fillRect(x - s * 0.35, y - s * 0.35, s * 0.7, s * 0.7);
   }
+  // Every robot's route in one path: one stroke instead of one per robot.
+  ctx.strokeStyle = "rgba(21,101,192,0.35)"; ctx.lineWidth = 2;
+  ctx.beginPath();
   for (const r of state.robots) {
-    if (r.plan && r.plan.resources) {
-      const pts = r.plan.resources.map(nodeXY).filter(Boolean);
-      polyline(pts, "rgba(21,101,192,0.35)", 2);
+    if (!r.plan || !r.plan.resources) continue;
+    let first = true;
+    for (const resource of r.plan.resources) {
+      const xy = nodeXY(resource);
+      if (!xy) continue;
+      const [a, b] = px(xy[0], xy[1]);
+      if (first) { ctx.moveTo(a, b); first = false; } else ctx.lineTo(a, b);
     }
   }
+  ctx.stroke();
+  ctx.lineWidth = 1;
   const safety = layout.safety || {};
+  ctx.font = "10px sans-serif";
   for (const h of state.humans) {
     const [x, y] = px(h.x, h.y);
     [["region3", "rgba(255,235,59,0.18)"], ["region2", "rgba(255,152,0,0.20)"],
@@ -110,7 +145,12 @@ function draw() {
     if (r.motion === "safety_stop" || r.motion === "blocked") {
       ctx.strokeStyle = "#e53935"; ctx.beginPath(); ctx.arc(x, y, s * 0.5, 0, 2 * Math.PI); ctx.stroke();
     }
-    ctx.fillStyle = "#000"; ctx.font = "10px sans-serif"; ctx.fillText(r.id, x + s * 0.4, y + s * 0.6);
+  }
+  // Labels last, so that no robot hides another one's name.
+  ctx.fillStyle = "#000";
+  for (const r of state.robots) {
+    const [x, y] = px(r.x, r.y);
+    ctx.fillText(r.id, x + s * 0.4, y + s * 0.6);
   }
 }
 

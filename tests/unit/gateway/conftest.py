@@ -1,10 +1,25 @@
-"""Fixtures of the gateway's unit tests: the real app on a real SQLite file, a fake bus."""
+"""Fixtures of the gateway's unit tests: the real app on a real database, a fake bus.
+
+Every test that uses :func:`harness` or :func:`database_url` runs twice: on a SQLite file and
+on PostgreSQL, a private cluster this session starts in a temporary directory (skipped, with
+the reason, when the PostgreSQL server binaries are not installed).
+"""
 
 from __future__ import annotations
 
+import glob
+import os
+import pwd
+import shutil
+import signal
+import subprocess
+import tempfile
+import time
+import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -17,6 +32,7 @@ from services.gateway.app import create_app
 from services.gateway.ingest import Ingest
 from services.gateway.settings import GatewaySettings
 from services.gateway.store import Store
+from tests.conftest import free_port
 
 TOKEN = "test-token-123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -53,7 +69,7 @@ class Harness:
     client: TestClient
     bridge: FakeBridge
     gw: Gateway
-    db_path: Path
+    database_url: str
 
     def feed(self, *messages: Message) -> None:
         """Messages as if they came from the bus."""
@@ -67,9 +83,134 @@ class Harness:
         return response.json()["id"]
 
 
-def settings_for(db_path: Path) -> GatewaySettings:
-    """Gateway settings on a database file, with the test token."""
-    return GatewaySettings(api_token=TOKEN, database_url=f"sqlite:///{db_path}", site="unit")
+def settings_for(database: Path | str) -> GatewaySettings:
+    """Gateway settings on a database (a SQLite file or a URL), with the test token."""
+    url = database if isinstance(database, str) else f"sqlite:///{database}"
+    return GatewaySettings(api_token=TOKEN, database_url=url, site="unit")
+
+
+def _postgres_bin() -> Path | None:
+    """The directory of Debian's (or any) ``initdb`` and ``postgres``, if installed."""
+    found = shutil.which("initdb")
+    candidates = [found] if found else []
+    candidates += sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"), reverse=True)
+    for initdb in candidates:
+        bin_dir = Path(initdb).resolve().parent
+        if (bin_dir / "postgres").exists():
+            return bin_dir
+    return None
+
+
+class PostgresCluster:
+    """A throwaway PostgreSQL server on 127.0.0.1: initdb in a temporary directory."""
+
+    def __init__(self, bin_dir: Path) -> None:
+        self.bin_dir = bin_dir
+        self.port = free_port()
+        # The server refuses to run as root: then it runs as the 'postgres' account.
+        account = None
+        if os.geteuid() == 0:
+            try:
+                account = pwd.getpwnam("postgres")
+            except KeyError:
+                pytest.skip("running as root and there is no 'postgres' account to run initdb")
+        self.user = account.pw_name if account else None
+        self.root = Path(tempfile.mkdtemp(prefix="aisle-pg-"))
+        if account is not None:
+            os.chown(self.root, account.pw_uid, account.pw_gid)
+        self.log = self.root / "server.log"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        """initdb, then start the server and wait until it accepts connections."""
+        data = self.root / "data"
+        options = ["-U", "aisle", "--auth=trust", "--no-locale", "-E", "UTF8", "--no-sync"]
+        subprocess.run(
+            [str(self.bin_dir / "initdb"), "-D", str(data), *options],
+            check=True,
+            capture_output=True,
+            user=self.user,
+        )
+        # -F: no fsync (a test server); the socket directory is the private one.
+        server = ["-h", "127.0.0.1", "-p", str(self.port), "-k", str(self.root), "-F"]
+        with self.log.open("wb") as log:  # a file, not a pipe nobody reads
+            self.proc = subprocess.Popen(
+                [str(self.bin_dir / "postgres"), "-D", str(data), *server],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                user=self.user,
+                start_new_session=True,
+            )
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                with psycopg_connect(self.url("postgres")):
+                    return
+            except Exception:
+                if self.proc.poll() is not None or time.monotonic() > deadline:
+                    out = self.log.read_text(errors="replace")[-3000:]
+                    raise RuntimeError(f"the PostgreSQL test server did not start: {out}") from None
+                time.sleep(0.1)
+
+    def url(self, database: str) -> str:
+        """The URL of one database of the cluster."""
+        return f"postgresql://aisle@127.0.0.1:{self.port}/{database}"
+
+    def new_database(self) -> str:
+        """A fresh, empty database; returns its URL."""
+        name = f"t_{uuid.uuid4().hex[:12]}"
+        with psycopg_connect(self.url("postgres")) as conn:
+            conn.execute(f"CREATE DATABASE {name}")
+        return self.url(name)
+
+    def stop(self) -> None:
+        """Stop the server and remove its files."""
+        if self.proc is not None and self.proc.poll() is None:
+            # SIGQUIT, PostgreSQL's immediate shutdown: no final checkpoint of data that is
+            # about to be deleted anyway.
+            self.proc.send_signal(signal.SIGQUIT)
+            try:
+                self.proc.communicate(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.communicate()
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+def psycopg_connect(url: str) -> Any:
+    """An autocommit psycopg connection (psycopg is imported only when PostgreSQL is used)."""
+    import psycopg
+
+    return psycopg.connect(url, autocommit=True, connect_timeout=5)
+
+
+@pytest.fixture(scope="session")
+def postgres() -> Iterator[PostgresCluster]:
+    """A private PostgreSQL server for the whole session (skipped if not installed)."""
+    bin_dir = _postgres_bin()
+    if bin_dir is None:
+        pytest.skip(
+            "PostgreSQL server binaries (initdb, postgres) not found: apt-get install postgresql"
+        )
+    try:
+        import psycopg  # noqa: F401
+    except ImportError:
+        pytest.skip("psycopg is not installed: pip install 'psycopg[binary]'")
+    cluster = PostgresCluster(bin_dir)
+    try:
+        cluster.start()
+        yield cluster
+    finally:
+        cluster.stop()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def database_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """The URL of an empty database: a SQLite file, then a PostgreSQL database."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'gateway.db'}"
+    cluster: PostgresCluster = request.getfixturevalue("postgres")
+    return cluster.new_database()
 
 
 def world(sim_ms: int = 1000) -> tuple[pb.RobotStates, pb.HumanStates]:
@@ -91,13 +232,12 @@ def world(sim_ms: int = 1000) -> tuple[pb.RobotStates, pb.HumanStates]:
 
 
 @pytest.fixture
-def harness(tmp_path: Path) -> Iterator[Harness]:
-    """The gateway on ``tmp_path/gateway.db`` with a fake bus and a known world."""
-    db_path = tmp_path / "gateway.db"
+def harness(database_url: str) -> Iterator[Harness]:
+    """The gateway on an empty database (each backend) with a fake bus and a known world."""
     bridge = FakeBridge()
-    app = create_app(settings_for(db_path), bridge)
+    app = create_app(settings_for(database_url), bridge)
     with TestClient(app) as client:
-        h = Harness(client, bridge, app.state.gateway, db_path)
+        h = Harness(client, bridge, app.state.gateway, database_url)
         h.feed(*world())
         yield h
 

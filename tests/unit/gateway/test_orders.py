@@ -1,10 +1,9 @@
-"""REST orders on a real SQLite file: auth, validation, idempotency, cancel, status log."""
+"""REST orders on each database backend: auth, validation, idempotency, cancel, status log."""
 
 from __future__ import annotations
 
-import sqlite3
-
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.gateway.db import Database
 from tests.unit.gateway.conftest import AUTH, TOKEN, Harness, status
 
 
@@ -30,11 +29,10 @@ def test_an_order_is_on_disk_when_accepted_then_published(harness: Harness):
     assert response.status_code == 202
     body = response.json()
     assert set(body) == {"id", "status"} and body["status"] == "accepted"
-    with sqlite3.connect(harness.db_path) as other:  # another connection sees it committed
-        row = other.execute(
-            "SELECT rack, station, priority FROM orders WHERE id = ?", (body["id"],)
-        )
-        assert row.fetchone() == ("R001", "P2", 3)
+    other = Database(harness.database_url)  # another connection sees it committed
+    [row] = other.query("SELECT rack, station, priority FROM orders WHERE id = ?", (body["id"],))
+    other.close()
+    assert (row["rack"], row["station"], row["priority"]) == ("R001", "P2", 3)
     [(key, message)] = harness.bridge.of_type(pb.Order)
     assert key == harness.gw.keys.orders_new()
     assert (message.id, message.rack, message.station, message.priority) == (
