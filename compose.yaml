@@ -21,7 +21,9 @@
 # Zenoh authentication is on: the router accepts only the users in its usrpwd dictionary
 # (secret zenoh_users), and each service logs in with its own password (secret
 # zenoh_password_<service>), read from /run/secrets through AISLE_PASSWORD_FILE. Neither is
-# in the image. To run the official zenohd as the router, see compose.zenohd.yaml.
+# in the image. The router's access control (deploy/zenoh/router.json5) lets each user publish
+# only on its own keys (docs/deploy.md, "Roles"). To run the official zenohd as the router, see
+# compose.zenohd.yaml.
 
 x-aisle-image: &aisle-image
   image: aisle:${AISLE_IMAGE_TAG:-local}

@@ -205,6 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     from services.health_cli import add_health_parser
 
     add_health_parser(commands)
+    from services.tools.fuzz_bus import add_fuzz_parser
+
+    add_fuzz_parser(commands)
     return parser
 
 

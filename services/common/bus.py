@@ -47,6 +47,22 @@ class RequestFailed(AisleError):
     """A request over the bus got no valid answer (timeout, error reply, bad reply)."""
 
 
+@dataclass(frozen=True, slots=True)
+class BusInputs:
+    """Everything a service takes from the bus: the single source its own wiring and the bus
+    fuzzer (:mod:`services.tools.fuzz_bus`) both read, so the two cannot drift apart.
+
+    ``subscribes``: (key expression, accepted types) of every subscription; ``serves``:
+    (key expression, accepted request types; ``None``: no request payload) of every
+    queryable; ``lockstep``: whether it also takes the simulator's clock ticks.
+    """
+
+    service: str
+    subscribes: tuple[tuple[str, Accept], ...]
+    serves: tuple[tuple[str, Accept], ...] = ()
+    lockstep: bool = False
+
+
 class QoS(Enum):
     """Quality-of-service profiles: (congestion control, reliability, priority, express)."""
 

@@ -26,22 +26,53 @@ from google.protobuf.message import Message
 from services.common.bus import Accept, Bus, Inbox, QoS, Received
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 
+MAX_TICK_JUMP = 600
+"""The furthest a tick may lie ahead of the last one (a minute of sim time at 10 Hz): a tick
+from further ahead is implausible (a forged or corrupt one would otherwise make every real
+tick look old, and the participant deaf for good)."""
+RESYNC_TICKS = 30
+"""This many consecutive ticks (each the previous one + 1) outside the window are a new
+timeline (the simulator restarted, or this participant was far behind) and are followed."""
+
 
 class SimClock:
-    """The latest sim time seen on the clock stream (thread-safe)."""
+    """The latest sim time seen on the clock stream (thread-safe).
+
+    A tick counts when it is newer than the last one by at most :data:`MAX_TICK_JUMP`;
+    older ticks are duplicates (re-sent by a waiting simulator). Ticks further ahead, or
+    behind, are ignored (``implausible`` counts them) unless :data:`RESYNC_TICKS` of them
+    follow each other one by one: then the clock follows that new timeline.
+    """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._tick = -1
         self._sim_ms = 0
+        self._candidate = -1
+        self._streak = 0
+        self.implausible = 0
 
     def update(self, tick: pb.ClockTick) -> bool:
-        """Record ``tick``; returns False for a duplicate or an older tick."""
+        """Record ``tick``; returns False for a duplicate, an older or an implausible tick."""
         with self._lock:
-            if tick.tick <= self._tick:
-                return False
-            self._tick, self._sim_ms = tick.tick, tick.sim_ms
-            return True
+            number = int(tick.tick)
+            if self._tick < 0 or self._tick < number <= self._tick + MAX_TICK_JUMP:
+                self._accept(tick)
+                return True
+            if number == self._tick:
+                return False  # a re-sent tick
+            self._streak = self._streak + 1 if number == self._candidate + 1 else 1
+            self._candidate = number
+            if self._streak >= RESYNC_TICKS:
+                self._accept(tick)
+                return True
+            if number > self._tick:
+                self.implausible += 1
+            return False
+
+    def _accept(self, tick: pb.ClockTick) -> None:
+        self._tick, self._sim_ms = int(tick.tick), int(tick.sim_ms)
+        self._candidate, self._streak = -1, 0
 
     @property
     def now_ms(self) -> int:
@@ -98,9 +129,14 @@ class LockstepParticipant:
             if not isinstance(message, pb.ClockTick):
                 self._pending.append(item)
                 continue
+            implausible = self.clock.implausible
             if self.clock.update(message):
+                self._acked = min(self._acked, int(message.tick) - 1)  # a new timeline
                 inputs, self._pending = self._pending, []
                 return message, inputs
+            if self.clock.implausible > implausible:
+                self.bus.stats.reject("implausible_tick")
+                continue
             if message.tick <= self._acked:
                 self._send_ack(message.tick)
 

@@ -15,6 +15,7 @@ from google.protobuf.message import Message
 
 from services.common.errors import DecodeError, UnexpectedMessage
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.validate import check_message, check_payload_size
 
 ENCODING_PREFIX = "application/protobuf;"
 """Every aisle payload's encoding starts with this; the schema is the full message name."""
@@ -63,9 +64,11 @@ def decode(
         if message_type not in accepted:
             names = ", ".join(t.DESCRIPTOR.full_name for t in accepted)
             raise UnexpectedMessage(f"got {name}, expected {names}")
+    check_payload_size(len(payload))
     message = message_type()
     try:
         message.ParseFromString(payload)
     except (_PbDecodeError, RuntimeError, ValueError) as exc:
         raise DecodeError(f"payload is not a valid {name}: {exc}") from exc
+    check_message(message)
     return message

@@ -7,7 +7,8 @@ Every error aisle raises on purpose derives from :class:`AisleError`, so a calle
     ├── KeyExprError        a key expression chunk that zenoh would reject or misroute
     ├── CodecError          a payload that cannot be encoded or decoded
     │   ├── DecodeError         bytes that are not a valid message of the tagged type
-    │   └── UnexpectedMessage   a valid message of a type the receiver does not accept
+    │   ├── UnexpectedMessage   a valid message of a type the receiver does not accept
+    │   └── InvalidMessage      a well-formed message holding absurd values (validate.py)
     ├── LayoutError         an invalid warehouse layout (also a ValueError)
     ├── ConfigError         invalid settings or command-line options
     └── RequestFailed       a request over the bus got no valid answer (in bus.py)
@@ -34,6 +35,11 @@ class DecodeError(CodecError):
 
 class UnexpectedMessage(CodecError):
     """A well-formed message arrived whose type the receiver does not accept."""
+
+
+class InvalidMessage(CodecError):
+    """A well-formed message holds a value no aisle service sends (NaN, absurd time, bad id,
+    oversized plan): see :mod:`services.common.validate`."""
 
 
 class ConfigError(AisleError, ValueError):

@@ -39,9 +39,14 @@ ROOT = "aisle/@v1"
 _CHUNK = re.compile(r"[A-Za-z0-9_.\-]+")
 
 
+def is_chunk(value: object) -> bool:
+    """Whether ``value`` is a safe single key-expression chunk (see :func:`check_chunk`)."""
+    return isinstance(value, str) and bool(_CHUNK.fullmatch(value)) and value not in {".", ".."}
+
+
 def check_chunk(value: str, what: str = "key chunk") -> str:
     """Return ``value`` if it is a safe single key-expression chunk, else raise KeyExprError."""
-    if not isinstance(value, str) or not _CHUNK.fullmatch(value) or value in {".", ".."}:
+    if not is_chunk(value):
         raise KeyExprError(
             f"invalid {what} {value!r}: use letters, digits, '_', '-' or '.' "
             "(no '/', '*', '$', '#', '?', '@' or spaces)"

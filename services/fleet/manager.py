@@ -145,6 +145,7 @@ class FleetManager:
         )
         self.chargers = sorted(layout.chargers)
         self.now_ms = 0
+        self.ignored_states = 0  # robot states of unknown robots or on unknown resources
         self.latencies_us: list[int] = []
         self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ids = itertools.count(1)
@@ -165,7 +166,7 @@ class FleetManager:
         """
         self.rack_at = {r.node: r.id for r in snapshot.racks if r.node}
         self.rack_node = {r.id: r.node for r in snapshot.racks}
-        self.observe(snapshot.robots, [])
+        self.observe(snapshot.robots, [], adopt=True)
         for view in self._robots():
             if view.job:
                 continue
@@ -185,11 +186,24 @@ class FleetManager:
             elif view.resource not in self.layout.chargers:
                 view.mode = "interrupted"
 
-    def observe(self, states: pb.RobotStates, events: Iterable[pb.Event]) -> None:
-        """Take in the robots' states and the simulator's events of the last cycle."""
+    def observe(
+        self, states: pb.RobotStates, events: Iterable[pb.Event], *, adopt: bool = False
+    ) -> None:
+        """Take in the robots' states and the simulator's events of the last cycle.
+
+        The fleet is the simulator's: robots are adopted from its world state
+        (:meth:`sync_world`, ``adopt``) or, before any is known, from the first states. Later
+        states of a robot never seen before, and states on a resource the layout does not
+        have, are ignored and counted in ``ignored_states`` (a phantom robot would be given
+        orders it can never deliver, and reservations where nothing stands).
+        """
         self.now_ms = max(self.now_ms, int(states.sim_ms))
+        adopt = adopt or not self.robots
         for state in states.robots:
             view = self.robots.get(state.id)
+            if state.node not in self.graph or (view is None and not adopt):
+                self.ignored_states += 1
+                continue
             if view is None:
                 view = self.robots[state.id] = RobotView(state.id)
             view.resource = state.node

@@ -19,8 +19,9 @@ import time
 
 from pydantic import Field
 
-from services.common.bus import QoS
+from services.common.bus import BusInputs, QoS
 from services.common.clock import LockstepParticipant
+from services.common.keys import Keys
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import ServiceContext, service_context
@@ -34,6 +35,23 @@ class FleetSettings(ServiceSettings):
     layout: str = Field("default", description="the warehouse layout (the simulator's)")
     world_timeout_s: float = Field(
         0, ge=0, description="give up if the simulator does not answer in this time (0: wait)"
+    )
+
+
+def bus_inputs(keys: Keys) -> BusInputs:
+    """What the fleet manager takes from the bus: its tick inputs and its two queryables."""
+    return BusInputs(
+        service="fleet",
+        subscribes=(
+            (keys.robot_states(), pb.RobotStates),
+            (keys.events("rack_delivered"), pb.Event),
+            (keys.events("plan_rejected"), pb.Event),
+            (keys.orders_new(), pb.Order),
+            (keys.orders_cancel(), pb.OrderCancel),
+            (keys.robot_command(), pb.RobotCommand),  # (de)commissions from the gateway
+        ),
+        serves=((keys.rpc("fleet"), pb.FleetRequest), (keys.rpc("fleet_orders"), None)),
+        lockstep=True,
     )
 
 
@@ -51,21 +69,12 @@ class FleetLoop:
     def __init__(self, ctx: ServiceContext, settings: FleetSettings, manager: FleetManager):
         self.ctx, self.settings, self.manager = ctx, settings, manager
         keys = ctx.keys
-        self.participant = LockstepParticipant(
-            ctx.bus,
-            "fleet",
-            inputs=[
-                (keys.robot_states(), pb.RobotStates),
-                (keys.events("rack_delivered"), pb.Event),
-                (keys.events("plan_rejected"), pb.Event),
-                (keys.orders_new(), pb.Order),
-                (keys.orders_cancel(), pb.OrderCancel),
-                (keys.robot_command(), pb.RobotCommand),  # (de)commissions from the gateway
-            ],
-        )
+        inputs = bus_inputs(keys)
+        self.participant = LockstepParticipant(ctx.bus, "fleet", inputs=inputs.subscribes)
         self._open_orders = pb.OrderStatusList()
-        self.requests = ctx.bus.serve_requests(keys.rpc("fleet"))
-        ctx.bus.serve(keys.rpc("fleet_orders"), lambda _params: self._open_orders)
+        (fleet_rpc, self._request_types), (orders_rpc, _none) = inputs.serves
+        self.requests = ctx.bus.serve_requests(fleet_rpc)
+        ctx.bus.serve(orders_rpc, lambda _params: self._open_orders)
         ctx.health_counters = self._health
 
     def _health(self) -> dict[str, int]:
@@ -74,6 +83,7 @@ class FleetLoop:
             "robots": len(manager.robots),
             "open_orders": len(self._open_orders.statuses),
             "plans": len(manager.latencies_us),
+            "ignored_states": manager.ignored_states,
         }
 
     def run(self) -> int:
@@ -141,7 +151,7 @@ class FleetLoop:
 
     def _serve_requests(self) -> None:
         bus = self.ctx.bus
-        while (taken := bus.next_request(self.requests, pb.FleetRequest)) is not None:
+        while (taken := bus.next_request(self.requests, self._request_types)) is not None:
             query, request = taken
             try:
                 reply = self.manager.handle(request)  # type: ignore[arg-type]

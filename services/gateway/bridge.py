@@ -34,7 +34,7 @@ from typing import Protocol
 import zenoh
 from google.protobuf.message import Message
 
-from services.common.bus import Bus, Inbox, QoS, Received, open_session, zenoh_config
+from services.common.bus import Bus, BusInputs, Inbox, QoS, Received, open_session, zenoh_config
 from services.common.keys import Keys
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import ServiceContext
@@ -47,6 +47,25 @@ log = logging.getLogger("aisle.gateway.bus")
 SERVICE = "gateway"
 WORLD_PERIOD_S = 2.0
 """How often the racks and the judge's counters are read from ``@rpc/world_state``."""
+
+
+def bus_inputs(keys: Keys) -> BusInputs:
+    """What the gateway takes from the bus: what it stores and shows, and its queryable."""
+    return BusInputs(
+        service=SERVICE,
+        subscribes=(
+            (keys.orders_new(), pb.Order),
+            (keys.order_status(), pb.OrderStatus),
+            (keys.human_assignment(), pb.HumanAssignment),
+            (keys.events(), pb.Event),
+            (keys.robot_states(), pb.RobotStates),
+            (keys.human_states(), pb.HumanStates),
+            (keys.plan(), pb.TimedPlan),
+            (keys.human_instruction(), pb.HumanInstruction),
+            (keys.hir(), pb.HirReport),
+        ),
+        serves=((keys.rpc("open_orders"), None),),
+    )
 
 
 class Bridge(Protocol):
@@ -143,19 +162,15 @@ class BusBridge:
         ctx = ServiceContext(name=SERVICE, settings=self.settings, bus=bus, log=log)
         ctx.health_counters = lambda: {"inbox": len(self._inbox), "outbox": self._outbox.qsize()}
         put = self._inbox.put
-        bus.subscribe_routes(
-            [(keys.orders_new(), pb.Order), (keys.order_status(), pb.OrderStatus)],
-            put,
-            key=f"{keys.base}/orders/**",
-        )
-        bus.subscribe(keys.human_assignment(), pb.HumanAssignment, put)
-        bus.subscribe(keys.events(), pb.Event, put)
-        bus.subscribe(keys.robot_states(), pb.RobotStates, put)
-        bus.subscribe(keys.human_states(), pb.HumanStates, put)
-        bus.subscribe(keys.plan(), pb.TimedPlan, put)
-        bus.subscribe(keys.human_instruction(), pb.HumanInstruction, put)
-        bus.subscribe(keys.hir(), pb.HirReport, put)
-        bus.serve(keys.rpc("open_orders"), lambda _params: store.open_order_list)
+        inputs = bus_inputs(keys)
+        in_orders = f"{keys.base}/orders/"
+        orders = [route for route in inputs.subscribes if route[0].startswith(in_orders)]
+        bus.subscribe_routes(orders, put, key=f"{keys.base}/orders/**")
+        for key, accept in inputs.subscribes:
+            if (key, accept) not in orders:
+                bus.subscribe(key, accept, put)
+        ((open_orders_rpc, _none),) = inputs.serves
+        bus.serve(open_orders_rpc, lambda _params: store.open_order_list)
         bus.declare_alive(keys.alive(SERVICE, self.settings.instance))
         bus.watch_alive(keys.alive("fleet"), self._on_fleet)
         self._check_connected(session)

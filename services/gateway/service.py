@@ -17,9 +17,12 @@ from pydantic import SecretStr
 
 from services.common.logs import setup_logging
 from services.gateway.app import create_app
+from services.gateway.bridge import bus_inputs
 from services.gateway.settings import GatewaySettings
 
 log = logging.getLogger("aisle.gateway")
+
+__all__ = ["bus_inputs", "resolve_token", "run_gateway"]
 
 
 def resolve_token(settings: GatewaySettings) -> tuple[GatewaySettings, bool]:

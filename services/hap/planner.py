@@ -301,6 +301,8 @@ class HumanAwarePlanner:
         self.robots: dict[str, pb.RobotState] = {}
         self.now_ms = 0
         self.fleet_failures = 0
+        self.ignored_inputs = 0  # assignments and reports naming places the layout lacks
+        self._seen: set[str] = set()  # workers the simulator has reported
         self.hir_unavailable = False  # set by the service while no hir instance is alive
         self._plans = 0
         self._requests = 0
@@ -321,12 +323,17 @@ class HumanAwarePlanner:
             if track is None:
                 track = self.humans[state.id] = HumanTrack(state.id)
             track.x, track.y, track.activity = state.pose.x, state.pose.y, int(state.activity)
+            self._seen.add(state.id)
 
-    def assign(self, assignment: pb.HumanAssignment) -> None:
-        """A new task for a worker: it will be planned on the next cycle."""
+    def assign(self, assignment: pb.HumanAssignment) -> bool:
+        """A new task for a worker: it will be planned on the next cycle. An assignment whose
+        target is neither a rack nor a node of the layout is ignored (and counted): False."""
+        target = assignment.target
+        if target not in self.layout.racks and target not in self.layout.nodes:
+            self.ignored_inputs += 1
+            return False
         track = self.humans.setdefault(assignment.human_id, HumanTrack(assignment.human_id))
         track.assignment = assignment
-        target = assignment.target
         if target in self.layout.racks:
             rack = self.layout.nodes[self.layout.racks[target].node]
             target = self.geometry.nearest_human_node(rack.x, rack.y)
@@ -335,6 +342,7 @@ class HumanAwarePlanner:
         if track.phase in ("idle", "following"):
             track.phase = "idle"
         track.pending_cause = pb.REPLAN_CAUSE_HUMAN_PLAN
+        return True
 
     @property
     def mode(self) -> Mode:
@@ -342,11 +350,16 @@ class HumanAwarePlanner:
         return "nhir" if self.hir_unavailable else self.config.mode
 
     def on_hir(self, report: pb.HirReport) -> None:
-        """React to an intention-recognition report (ignored in ``nhir`` mode)."""
+        """React to an intention-recognition report (ignored in ``nhir`` mode, and ignored and
+        counted when a predicted path goes through a node the walkable graph lacks)."""
         if self.mode == "nhir":
             return
         track = self.humans.get(report.human_id)
         if track is None:
+            return
+        known = self.geometry.adjacency
+        if any(n not in known for p in report.paths for n in p.nodes):
+            self.ignored_inputs += 1
             return
         track.last_report = report if report.deviating else None
         track.last_report_ms = self.now_ms
@@ -452,7 +465,11 @@ class HumanAwarePlanner:
         return True
 
     def _begin(self, track: HumanTrack, cause: int, path: list[str] | None) -> None:
-        """Interrupt the robots, then (once they stopped) plan ``path`` or a new one."""
+        """Interrupt the robots, then (once they stopped) plan ``path`` or a new one. A
+        worker never seen in the workers' states (an assignment for nobody) is not planned:
+        it would stop every robot for someone who is not there."""
+        if track.id not in self._seen:
+            return
         config = self.config
         if config.interrupt == "all":
             request = pb.InterruptRobots(all=True, reason=f"plan for {track.id}")

@@ -22,8 +22,9 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from services.common.bus import Bus, Inbox, QoS
+from services.common.bus import Bus, BusInputs, Inbox, QoS
 from services.common.clock import LockstepParticipant
+from services.common.keys import Keys
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import ServiceContext, service_context
@@ -62,6 +63,20 @@ class BusFleetClient:
         return reply  # type: ignore[return-value]
 
 
+def bus_inputs(keys: Keys) -> BusInputs:
+    """What the human-aware planner takes from the bus (its tick inputs)."""
+    return BusInputs(
+        service="hap",
+        subscribes=(
+            (keys.human_states(), pb.HumanStates),
+            (keys.robot_states(), pb.RobotStates),
+            (keys.human_assignment(), pb.HumanAssignment),
+            (keys.hir(), pb.HirReport),
+        ),
+        lockstep=True,
+    )
+
+
 def run_hap(settings: HapSettings) -> int:
     """Run the human-aware planner until stopped."""
     with service_context("hap", settings) as ctx:
@@ -79,16 +94,7 @@ class HapLoop:
     def __init__(self, ctx: ServiceContext, planner: HumanAwarePlanner) -> None:
         self.ctx, self.planner = ctx, planner
         keys = ctx.keys
-        self.participant = LockstepParticipant(
-            ctx.bus,
-            "hap",
-            inputs=[
-                (keys.human_states(), pb.HumanStates),
-                (keys.robot_states(), pb.RobotStates),
-                (keys.human_assignment(), pb.HumanAssignment),
-                (keys.hir(), pb.HirReport),
-            ],
-        )
+        self.participant = LockstepParticipant(ctx.bus, "hap", inputs=bus_inputs(keys).subscribes)
         self._hir_tokens: set[str] = set()
         self._hir_changes: Inbox[tuple[str, bool]] = Inbox()
         if planner.config.mode != "nhir":
@@ -99,6 +105,7 @@ class HapLoop:
             "hir_unavailable": int(planner.hir_unavailable),
             "humans": len(planner.humans),
             "fleet_failures": planner.fleet_failures,
+            "ignored_inputs": planner.ignored_inputs,
             "human_replans": sum(t.replans for t in planner.humans.values()),
         }
 

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from services.common.bus import QoS
+from services.common.bus import BusInputs, QoS
 from services.common.clock import LockstepParticipant
+from services.common.keys import Keys
 from services.common.layout import Layout, load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import is_lane
@@ -117,6 +118,19 @@ class IntentionService:
         return report
 
 
+def bus_inputs(keys: Keys) -> BusInputs:
+    """What intention recognition takes from the bus (its tick inputs)."""
+    return BusInputs(
+        service="hir",
+        subscribes=(
+            (keys.human_states(), pb.HumanStates),
+            (keys.robot_states(), pb.RobotStates),
+            (keys.human_instruction(), pb.HumanInstruction),
+        ),
+        lockstep=True,
+    )
+
+
 def run_hir(settings: HirSettings) -> int:
     """Run the intention recognition service until stopped."""
     with service_context("hir", settings) as ctx:
@@ -126,15 +140,7 @@ def run_hir(settings: HirSettings) -> int:
 
 def _loop(ctx: ServiceContext, service: IntentionService) -> int:
     keys = ctx.keys
-    participant = LockstepParticipant(
-        ctx.bus,
-        "hir",
-        inputs=[
-            (keys.human_states(), pb.HumanStates),
-            (keys.robot_states(), pb.RobotStates),
-            (keys.human_instruction(), pb.HumanInstruction),
-        ],
-    )
+    participant = LockstepParticipant(ctx.bus, "hir", inputs=bus_inputs(keys).subscribes)
     ctx.health_counters = lambda: {
         "watched": len(service.estimators),
         "deviating": sum(service.deviating.values()),

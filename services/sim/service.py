@@ -26,7 +26,8 @@ from typing import Literal
 from google.protobuf.json_format import MessageToDict
 from pydantic import Field
 
-from services.common.bus import Inbox, QoS, Received
+from services.common.bus import BusInputs, Inbox, QoS, Received
+from services.common.keys import Keys
 from services.common.layout import Layout, load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import ServiceContext, service_context
@@ -53,6 +54,25 @@ class SimSettings(ServiceSettings):
         default_factory=list, description="lockstep participants to wait for before tick 0"
     )
     wait_timeout_s: float = 60.0
+
+
+def bus_inputs(keys: Keys) -> BusInputs:
+    """What the simulator takes from the bus: one subscriber for every input (see
+    :class:`SimLoop`) and its world-state queryable."""
+    return BusInputs(
+        service="sim",
+        subscribes=(
+            (keys.plan(), pb.TimedPlan),
+            (keys.robot_command(), pb.RobotCommand),
+            (keys.human_instruction(), pb.HumanInstruction),
+            (keys.human_assignment(), pb.HumanAssignment),  # from the gateway
+            (keys.clock_ack(), pb.TickAck),
+            (keys.events("human_replan"), pb.Event),
+            (keys.events("replan"), pb.Event),
+            (keys.hir(), pb.HirReport),
+        ),
+        serves=((keys.rpc("world_state"), None),),
+    )
 
 
 def build_world(settings: SimSettings) -> tuple[World, Scenario, Layout]:
@@ -226,23 +246,13 @@ class SimLoop:
         bus, keys = ctx.bus, self.keys
         # One subscriber for every input, so that a participant's plans are always handled
         # before the acknowledgement it sent after them (see Bus.subscribe_routes).
-        bus.subscribe_routes(
-            [
-                (keys.plan(), pb.TimedPlan),
-                (keys.robot_command(), pb.RobotCommand),
-                (keys.human_instruction(), pb.HumanInstruction),
-                (keys.human_assignment(), pb.HumanAssignment),  # from the gateway
-                (keys.clock_ack(), pb.TickAck),
-                (keys.events("human_replan"), pb.Event),
-                (keys.events("replan"), pb.Event),
-                (keys.hir(), pb.HirReport),
-            ],
-            self.inbox.put,
-        )
+        inputs = bus_inputs(keys)
+        bus.subscribe_routes(inputs.subscribes, self.inbox.put)
         bus.watch_alive(keys.clock_participant(), self.participants.on_token)
         bus.watch_alive(keys.alive("fleet"), self._on_fleet)
         bus.watch_alive(keys.alive("hap"), self._on_hap)
-        bus.serve(keys.rpc("world_state"), lambda _params: self._snapshot)
+        ((world_rpc, _none),) = inputs.serves
+        bus.serve(world_rpc, lambda _params: self._snapshot)
         ctx.health_counters = self._health
 
     def _health(self) -> dict[str, int]:
@@ -378,8 +388,13 @@ class SimLoop:
         """Acknowledgements to the ack book, everything else to the pending inputs."""
         for item in items:
             if isinstance(item.message, pb.TickAck):
-                if item.message.tick != _MEMBERSHIP_CHANGED:
-                    self.acks.setdefault(item.message.tick, set()).add(item.message.participant)
+                if item.message.tick == _MEMBERSHIP_CHANGED:
+                    continue
+                if item.message.tick > self.world.tick:
+                    # Nobody can acknowledge a tick not yet sent: kept, it would stay forever.
+                    self.ctx.bus.stats.reject("future_ack")
+                    continue
+                self.acks.setdefault(item.message.tick, set()).add(item.message.participant)
             else:
                 self.pending.append(item)
 

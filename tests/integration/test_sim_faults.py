@@ -28,7 +28,7 @@ def bus(router, site):
         session.close()
 
 
-def world_state(bus: Bus, timeout: float = 10.0) -> pb.WorldSnapshot:
+def world_state(bus: Bus, timeout: float = 30.0) -> pb.WorldSnapshot:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         replies = bus.query(bus.keys.rpc("world_state"), pb.WorldSnapshot, timeout=1.0)

@@ -40,12 +40,12 @@ def test_round_trip_of_a_timed_plan():
 
 
 @given(
-    ids=st.lists(st.text(max_size=12), max_size=5),
-    xs=st.lists(st.floats(allow_nan=False), max_size=5),
+    ids=st.lists(st.from_regex(r"[A-Za-z0-9_\-]{1,12}", fullmatch=True), max_size=5),
+    xs=st.lists(st.floats(-1e6, 1e6), max_size=5),
     seq=st.integers(0, 2**64 - 1),
 )
 def test_round_trip_of_robot_states(ids, xs, seq):
-    states = pb.RobotStates(seq=seq, sim_ms=-5)
+    states = pb.RobotStates(seq=seq, sim_ms=5)
     for rid, x in zip(ids, xs, strict=False):
         states.robots.add(id=rid, pose=pb.Pose2D(x=x), motion=pb.MOTION_STATE_MOVING)
     assert codec.decode(*codec.encode(states)) == states

@@ -203,3 +203,20 @@ def test_an_order_sent_again_changes_nothing_but_its_status_is_published_again(l
     assert (len(run.fleet.jobs), list(run.fleet.queue), run.fleet.jobs["o1"].status) == before
     assert [s.order_id for s in out.statuses] == ["o1"]
     assert out.statuses[0].status == before[2]
+
+
+def test_states_of_phantom_robots_and_unknown_places_are_ignored_and_counted(layout):
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
+    robots = set(run.fleet.robots)
+    forged = pb.RobotStates(sim_ms=100)
+    forged.robots.add(id="phantom", node="n1_1", motion=pb.MOTION_STATE_STOPPED)
+    real = next(iter(sorted(robots)))
+    where = run.fleet.robots[real].resource
+    forged.robots.add(id=real, node="nowhere|else")
+    run.fleet.observe(forged, [])
+    assert set(run.fleet.robots) == robots and run.fleet.ignored_states == 2
+    assert run.fleet.robots[real].resource == where
+    # The phantom never gets the order: a real robot delivers it.
+    run.until(150_000)
+    assert S.ORDER_STATUS_CODE_DONE in run.codes("o1")
+    assert "phantom" not in {s.robot_id for s in run.statuses["o1"]}

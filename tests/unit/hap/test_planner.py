@@ -271,3 +271,37 @@ def test_an_evasion_that_fails_for_a_robot_makes_the_worker_wait():
     assert "evasion failed for r1" in instructions[0].reason
     assert hap.humans["w1"].phase == "waiting"
     assert kinds[-1] == "replan", "the interrupted robots are released"
+
+
+def test_an_assignment_to_a_place_the_layout_lacks_is_ignored_and_counted():
+    fleet = ScriptedFleet()
+    hap, _instructions = _corridor_worker(fleet, None, target="h9")
+    before = hap.humans["w1"].assignment
+    assert not hap.assign(pb.HumanAssignment(id="a2", human_id="w1", target="nowhere"))
+    assert not hap.assign(pb.HumanAssignment(id="a3", human_id="ghost", target="nowhere"))
+    assert hap.ignored_inputs == 2
+    assert hap.humans["w1"].assignment is before and "ghost" not in hap.humans
+
+
+def test_a_hir_report_with_a_path_through_unknown_nodes_is_ignored_and_counted():
+    fleet = ScriptedFleet()
+    hap, _instructions = _corridor_worker(fleet, None, target="h9")
+    track = hap.humans["w1"]
+    assert track.phase == "following"
+    plan = list(track.plan_nodes)
+    report = pb.HirReport(human_id="w1", deviating=True, mode="phir", sim_ms=hap.now_ms)
+    report.paths.add(goal="nowhere", nodes=["h3", "nowhere"], probability=1.0)
+    report.paths.add(goal="h9", nodes=["h3", "h4", "nowhere"], probability=0.5)
+    hap.on_hir(report)
+    assert hap.ignored_inputs == 1
+    assert track.plan_nodes == plan and track.last_report is None
+    assert hap.step(hap.now_ms + 100).instructions == []  # nothing said because of it
+
+
+def test_an_assignment_for_a_worker_nobody_has_seen_stops_no_robot():
+    fleet = ScriptedFleet()
+    hap = HumanAwarePlanner(corridor(), fleet, HapConfig(mode="phir"))
+    hap.observe(pb.HumanStates(sim_ms=0), pb.RobotStates(sim_ms=0))
+    assert hap.assign(pb.HumanAssignment(id="a1", human_id="ghost", target="h9"))
+    outputs = [hap.step(t) for t in range(0, 400, 100)]
+    assert fleet.requests == [] and not any(o.instructions for o in outputs)

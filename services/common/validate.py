@@ -1,0 +1,232 @@
+"""Bounds every decoded message must respect before any service sees it (pure: no zenoh).
+
+Protobuf parses many hostile payloads into perfectly "valid" messages: NaN poses, times
+before the epoch or centuries ahead, ids that cannot be put into a key expression, plans of
+a million steps. :func:`check_message` walks a decoded message once (only the fields that are
+set) and raises :class:`~services.common.errors.InvalidMessage` at the first value no aisle
+service could have sent:
+
+* every ``double`` is finite; a pose stays within :data:`MAX_COORDINATE_M` of the origin, a
+  speed within [0, :data:`MAX_SPEED_M_S`], a probability within [0, 1], a duration in
+  seconds within [0, :data:`MAX_DURATION_S`];
+* every integer field named ``*_ms`` (sim times, durations) is within
+  [0, :data:`MAX_TIME_MS`] and a plan step ends no earlier
+  than it starts;
+* ids that services turn into key chunks (``id``, ``robot_id``, ``human_id``,
+  ``order_id``, ``robot_ids``) are empty or a valid key chunk (:func:`keys.is_chunk`) of at
+  most :data:`MAX_ID_CHARS` characters, and no string exceeds :data:`MAX_STRING_CHARS`;
+* the ids a message is about are set (:data:`REQUIRED`: an order without an id, a plan
+  without its robot);
+* no repeated field holds more than :data:`MAX_REPEATED` items, and plans (robot steps,
+  worker nodes and windows) no more than :data:`MAX_PLAN_STEPS`;
+* nesting is at most :data:`MAX_DEPTH` levels (the schema has fewer).
+
+What depends on state (an unknown robot, a plan starting in the past, a rack that does not
+exist) is the receiving service's to judge; this module only rejects what is absurd in
+itself, so it never needs the layout or the clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from google.protobuf.descriptor import Descriptor, FieldDescriptor
+from google.protobuf.message import Message
+
+from services.common.errors import InvalidMessage
+from services.common.keys import is_chunk
+
+MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
+"""Larger payloads are refused before they are parsed."""
+MAX_COORDINATE_M = 1.0e6
+"""Poses beyond a thousand kilometres from the origin are absurd for any warehouse."""
+MAX_SPEED_M_S = 100.0
+MAX_DURATION_S = 7 * 24 * 3600.0
+MAX_TIME_MS = 10 * 365 * 24 * 3600 * 1000
+"""Ten years of simulated time."""
+MAX_ID_CHARS = 128
+MAX_STRING_CHARS = 4096
+MAX_REPEATED = 100_000
+MAX_PLAN_STEPS = 20_000
+"""The most steps (nodes and lanes) of one robot or worker plan: far more than a path across
+the largest imported map needs."""
+MAX_DEPTH = 8
+
+REQUIRED: dict[str, tuple[str, ...]] = {
+    "Order": ("id",),
+    "OrderCancel": ("order_id",),
+    "OrderStatus": ("order_id",),
+    "TimedPlan": ("robot_id",),
+    "RobotCommand": ("robot_id",),
+    "RobotState": ("id",),
+    "HumanState": ("id",),
+    "HumanInstruction": ("human_id",),
+    "HumanAssignment": ("id", "human_id"),
+    "HirReport": ("human_id",),
+    "TickAck": ("participant",),
+}
+"""Fields that must not be empty, by message name."""
+
+_ID_FIELDS = frozenset({"id", "robot_id", "human_id", "order_id", "robot_ids"})
+_PLAN_FIELDS = frozenset({("TimedPlan", "steps"), ("HumanPlan", "nodes"), ("HumanPlan", "windows")})
+_INTEGERS = frozenset(
+    {
+        FieldDescriptor.CPPTYPE_INT32,
+        FieldDescriptor.CPPTYPE_INT64,
+        FieldDescriptor.CPPTYPE_UINT32,
+        FieldDescriptor.CPPTYPE_UINT64,
+    }
+)
+_FLOATS = frozenset({FieldDescriptor.CPPTYPE_DOUBLE, FieldDescriptor.CPPTYPE_FLOAT})
+
+
+def check_payload_size(size: int) -> None:
+    """Raise InvalidMessage when a payload of ``size`` bytes is too large to be parsed."""
+    if size > MAX_PAYLOAD_BYTES:
+        raise InvalidMessage(f"payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}")
+
+
+def check_message(message: Message) -> None:
+    """Raise InvalidMessage if ``message`` holds a value outside the bounds above."""
+    try:
+        _check(message, 0)
+    except _Bad as bad:
+        where = ".".join([message.DESCRIPTOR.name, *reversed(bad.path)])
+        raise InvalidMessage(f"{where}: {bad.reason}") from None
+
+
+class _Bad(Exception):
+    """A value out of bounds; ``path`` (innermost first) is filled in on the way out, so
+    that valid messages (nearly all of them) never pay for building it."""
+
+    def __init__(self, reason: str, *path: str) -> None:
+        super().__init__(reason)
+        self.reason, self.path = reason, list(path)
+
+
+@dataclass(frozen=True, slots=True)
+class _Rule:
+    """What to check of one field (computed once per field of the schema)."""
+
+    name: str
+    kind: str  # "message", "map", "float", "time", "id" or "string"
+    repeated: bool = False
+    limit: int = MAX_REPEATED
+    low: float = 0.0
+    high: float = 0.0
+    what: str = ""
+    entry: tuple[_Rule | None, _Rule | None] | None = None  # a map's key and value rules
+
+
+_PLANS: dict[str, tuple[tuple[_Rule, ...], tuple[str, ...]]] = {}
+"""Per message type: the rules of its fields that need a check, and its required fields."""
+
+
+def _plan(descriptor: Descriptor) -> tuple[tuple[_Rule, ...], tuple[str, ...]]:
+    plan = _PLANS.get(descriptor.full_name)
+    if plan is None:
+        rules = tuple(r for r in map(_make_rule, descriptor.fields) if r is not None)
+        plan = _PLANS[descriptor.full_name] = (rules, REQUIRED.get(descriptor.name, ()))
+    return plan
+
+
+def _make_rule(field: FieldDescriptor) -> _Rule | None:
+    name, owner, cpp = field.name, field.containing_type.name, field.cpp_type
+    repeated = field.is_repeated
+    limit = MAX_PLAN_STEPS if (owner, name) in _PLAN_FIELDS else MAX_REPEATED
+    if cpp == FieldDescriptor.CPPTYPE_MESSAGE:
+        if field.message_type.GetOptions().map_entry:
+            fields = field.message_type.fields_by_name
+            entry = (_make_rule(fields["key"]), _make_rule(fields["value"]))
+            return _Rule(name, "map", repeated, limit, entry=entry)
+        return _Rule(name, "message", repeated, limit)
+    if cpp in _FLOATS:
+        low, high, what = -math.inf, math.inf, "number"
+        if owner == "Pose2D" and name in ("x", "y"):
+            low, high, what = -MAX_COORDINATE_M, MAX_COORDINATE_M, "metres: outside any warehouse"
+        elif name == "speed":
+            low, high, what = 0.0, MAX_SPEED_M_S, "speed (m/s)"
+        elif name == "probability":
+            low, high, what = 0.0, 1.0, "probability"
+        elif name.endswith("_s"):
+            low, high, what = 0.0, MAX_DURATION_S, "duration (s)"
+        return _Rule(name, "float", repeated, limit, low, high, what)
+    if cpp in _INTEGERS and name.endswith("_ms"):
+        return _Rule(name, "time", repeated, limit, 0, MAX_TIME_MS, "time (ms)")
+    if cpp == FieldDescriptor.CPPTYPE_STRING and field.type == FieldDescriptor.TYPE_STRING:
+        return _Rule(name, "id" if name in _ID_FIELDS else "string", repeated, limit)
+    if repeated:
+        return _Rule(name, "count", repeated, limit)  # only the number of items is bounded
+    return None
+
+
+def _check(message: Message, depth: int) -> None:
+    if depth > MAX_DEPTH:
+        raise _Bad(f"nested deeper than {MAX_DEPTH} levels")
+    rules, required = _plan(message.DESCRIPTOR)
+    for name in required:
+        if not getattr(message, name):
+            raise _Bad("must not be empty", name)
+    for rule in rules:
+        if rule.kind == "message" and not rule.repeated:
+            if message.HasField(rule.name):
+                try:
+                    _check(getattr(message, rule.name), depth + 1)
+                except _Bad as bad:
+                    bad.path.append(rule.name)
+                    raise
+            continue
+        value = getattr(message, rule.name)
+        try:
+            if not rule.repeated:
+                _value(rule, value, depth)
+                continue
+            if len(value) > rule.limit:
+                raise _Bad(f"{len(value)} items, at most {rule.limit}")
+            if rule.kind == "map":
+                key_rule, value_rule = rule.entry  # type: ignore[misc]
+                for key, item in value.items():
+                    if key_rule is not None:
+                        _value(key_rule, key, depth)
+                    if value_rule is not None:
+                        _value(value_rule, item, depth)
+            elif rule.kind != "count":
+                for index, item in enumerate(value):
+                    try:
+                        _value(rule, item, depth)
+                    except _Bad as bad:
+                        bad.path.append(f"[{index}]")
+                        raise
+        except _Bad as bad:
+            if bad.path and bad.path[-1].startswith("["):
+                bad.path[-1] = f"{rule.name}{bad.path[-1]}"
+            else:
+                bad.path.append(rule.name)
+            raise
+    if message.DESCRIPTOR.name == "PlanStep" and message.exit_ms < message.enter_ms:  # type: ignore[attr-defined]
+        raise _Bad("exit_ms before enter_ms")
+
+
+def _value(rule: _Rule, value: object, depth: int) -> None:
+    kind = rule.kind
+    if kind == "message":
+        _check(value, depth + 1)  # type: ignore[arg-type]
+    elif kind == "float":
+        number = float(value)  # type: ignore[arg-type]
+        if not math.isfinite(number):
+            raise _Bad(f"{number} is not a finite number")
+        if not rule.low <= number <= rule.high:
+            raise _Bad(f"{rule.what} {number} outside [{rule.low}, {rule.high}]")
+    elif kind == "time":
+        if not rule.low <= value <= rule.high:  # type: ignore[operator]
+            raise _Bad(f"time {value} ms outside [0, {MAX_TIME_MS}]")
+    elif kind in ("string", "id"):
+        text: str = value  # type: ignore[assignment]
+        if len(text) > MAX_STRING_CHARS:
+            raise _Bad(f"string of {len(text)} characters")
+        if kind == "id" and text:
+            if len(text) > MAX_ID_CHARS:
+                raise _Bad(f"id of {len(text)} characters")
+            if not is_chunk(text):
+                raise _Bad(f"invalid id {text!r}: not a key chunk")
