@@ -74,6 +74,8 @@ class LockstepParticipant:
         self._inbox: Inbox[Received[Message]] = Inbox(maxlen=1_000_000)
         self._pending: list[Received[Message]] = []
         self._acked = -1
+        self.skipped = 0
+        """Real-time ticks skipped because a newer one had already arrived."""
 
     def start(self) -> None:
         """Subscribe to ticks and inputs, then register (in this order: see the module doc)."""
@@ -99,10 +101,38 @@ class LockstepParticipant:
                 self._pending.append(item)
                 continue
             if self.clock.update(message):
-                inputs, self._pending = self._pending, []
+                later: list[Received[Message]] = []
+                if not message.lockstep:
+                    message, later = self._catch_up(message)
+                inputs, self._pending = self._pending, later
                 return message, inputs
             if message.tick <= self._acked:
                 self._send_ack(message.tick)
+
+    def _catch_up(self, tick: pb.ClockTick) -> tuple[pb.ClockTick, list[Received[Message]]]:
+        """Real-time clock: skip to the newest tick already received, if any.
+
+        A participant whose cycle took longer than the clock's period would otherwise work
+        through a growing queue of stale ticks (each with stale robot states), falling
+        further behind real time and holding ever more messages. The inputs of the skipped
+        ticks are all kept, in order; only the ticks themselves are dropped (counted in
+        :attr:`skipped`). Lockstep ticks are never skipped: the simulator waits for each.
+        Returns the newest tick and what arrived after it (inputs of the next tick).
+        """
+        queued = self._inbox.drain()
+        last = max(
+            (i for i, item in enumerate(queued) if isinstance(item.message, pb.ClockTick)),
+            default=-1,
+        )
+        for item in queued[: last + 1]:
+            message = item.message
+            if isinstance(message, pb.ClockTick):
+                if self.clock.update(message):
+                    self.skipped += 1
+                    tick = message
+            else:
+                self._pending.append(item)
+        return tick, queued[last + 1 :]
 
     def ack(self, tick: pb.ClockTick) -> None:
         """Acknowledge ``tick``: everything this participant decided for it is published."""

@@ -235,11 +235,17 @@ def _place_stations(
 def _place_chargers(
     human: np.ndarray, kinds: np.ndarray, right_start: int, last_col: int, count: int
 ) -> list[tuple[int, int]]:
-    """Mark up to ``count`` charger cells in columns last_col, last_col-2, ... >= right_start."""
+    """Mark up to ``count`` charger cells in columns last_col, last_col-2, ... >= right_start.
+
+    Every column but the last keeps its first and last free cell free, so that the walkable
+    column between two charger columns stays connected to the rest of the floor.
+    """
     placed: list[tuple[int, int]] = []
     col = last_col
     while len(placed) < count and col >= right_start:
         rows = np.flatnonzero(human[:, col] & (kinds[:, col] == NodeKind.ROAD.value))
+        if col != last_col:
+            rows = rows[1:-1]
         take = min(count - len(placed), len(rows))
         start = (len(rows) - take) // 2
         for row in rows[start : start + take].tolist():

@@ -31,16 +31,17 @@ Choices where the notes leave room:
 from __future__ import annotations
 
 import contextlib
-import heapq
 import itertools
 import logging
 import time
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from services.common.layout import Layout, NodeKind
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import ResourceGraph, is_lane
+from services.fleet.distances import FastMotionModel
 from services.fleet.jobs import Job, Phase
 from services.fleet.planner import (
     NoPlan,
@@ -55,6 +56,7 @@ from services.fleet.planner import (
 
 log = logging.getLogger("aisle.fleet")
 
+LATENCIES_KEPT = 10_000  # plan latencies kept for inspection (memory stays bounded)
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
 
 
@@ -132,7 +134,13 @@ class FleetManager:
         self.layout = layout
         self.config = config or FleetConfig()
         self.graph = graph or ResourceGraph.from_layout(layout)
-        self.table = ReservationTable(self.graph, self.config.planner)
+        planner = self.config.planner
+        # Goal-distance tables from scipy, bounded in number (see services.fleet.distances);
+        # the assignment's travel costs use the same tables.
+        self.model = FastMotionModel(
+            self.graph, slow_speed=planner.slow_speed, quantum_ms=planner.time_quantum_ms
+        )
+        self.table = ReservationTable(self.graph, planner, model=self.model)
         self.robots: dict[str, RobotView] = {}
         self.jobs: dict[str, Job] = {}
         self.queue: list[str] = []  # order ids waiting for a robot, in arrival order
@@ -145,15 +153,12 @@ class FleetManager:
         )
         self.chargers = sorted(layout.chargers)
         self.now_ms = 0
-        self.latencies_us: list[int] = []
+        self.latencies_us: deque[int] = deque(maxlen=LATENCIES_KEPT)  # the latest plans
+        self.plans_made = 0
         self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ids = itertools.count(1)
         self._event_seq = itertools.count(1)
         self._out = Outbox()
-        self._distance_cache: dict[str, dict[str, float]] = {}
-        self._adjacency = {
-            n: [(m, layout.lane_length(n, m)) for m in layout.neighbors(n)] for n in layout.nodes
-        }
 
     # inputs -----------------------------------------------------------------------------
     def sync_world(self, snapshot: pb.WorldSnapshot) -> None:
@@ -668,6 +673,7 @@ class FleetManager:
             return False
         latency_us = int((time.perf_counter() - started) * 1e6)
         self.latencies_us.append(latency_us)
+        self.plans_made += 1
         view.mode = "busy" if job is not None and job.phase != Phase.DONE else "free"
         self._send(view, plan, cause, detail, latency_us, job)
         for owner, moved in self.table.plans.items():
@@ -908,6 +914,8 @@ class FleetManager:
             if v.id != view.id and v.goal in self.layout.chargers
         } | {v.resource for v in self.robots.values() if v.id != view.id}
         here = view.resource if not is_lane(view.resource) else (self._heading_to(view) or "")
+        if here in self.layout.chargers and here not in taken:
+            return here  # distance 0: the nearest (and no distance table from here needed)
         distances = self._distances_to(here) if here else {}
         free = [c for c in self.chargers if c not in taken] or self.chargers
         return min(free, key=lambda c: (distances.get(c, float("inf")), c))
@@ -916,23 +924,9 @@ class FleetManager:
         return view.heading_to or None
 
     def _distances_to(self, target: str) -> dict[str, float]:
-        """Driving distance from every node to ``target`` (Dijkstra, cached per target)."""
-        cached = self._distance_cache.get(target)
-        if cached is not None:
-            return cached
-        dist = {target: 0.0}
-        heap = [(0.0, target)]
-        while heap:
-            d, node = heapq.heappop(heap)
-            if d > dist[node]:
-                continue
-            for other, length in self._adjacency[node]:
-                nd = d + length
-                if nd < dist.get(other, float("inf")):
-                    dist[other] = nd
-                    heapq.heappush(heap, (nd, other))
-        self._distance_cache[target] = dist
-        return dist
+        """Driving distance from every node to ``target`` (the planner's goal-distance
+        table: Dijkstra over the lanes, a bounded number cached)."""
+        return self.model.distances(target)
 
     # outputs ----------------------------------------------------------------------------
     def _status(self, job: Job, status: int, reason: str = "") -> None:

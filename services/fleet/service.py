@@ -72,8 +72,12 @@ class FleetLoop:
         manager = self.manager
         return {
             "robots": len(manager.robots),
+            "busy_robots": sum(1 for v in manager.robots.values() if v.job),
             "open_orders": len(self._open_orders.statuses),
-            "plans": len(manager.latencies_us),
+            "queued_orders": len(manager.queue),
+            "jobs_kept": len(manager.jobs),
+            "plans": manager.plans_made,
+            "ticks_skipped": self.participant.skipped,
         }
 
     def run(self) -> int:

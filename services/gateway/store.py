@@ -11,9 +11,10 @@ Order statuses (API names): ``accepted`` (stored, not yet confirmed by the fleet
 ``queued``, ``assigned``, ``fetching``, ``delivering``, ``at_station``, ``returning``, and
 the final ``done``, ``failed``, ``cancelled``.
 
-The open orders are also kept as a ready-made :class:`pb.OrderList`
-(:attr:`Store.open_order_list`), swapped in after every change, so the bus queryable can answer
-from a zenoh thread without touching the database.
+The open orders are also offered as a ready-made :class:`pb.OrderList`
+(:attr:`Store.open_order_list`, for the bus queryable a restarted fleet manager asks). Every
+change marks it stale and the next read rebuilds it: rebuilding it after every change cost a
+read of every open order per accepted order, quadratic in a burst.
 """
 
 from __future__ import annotations
@@ -112,8 +113,8 @@ class Store:
     def __init__(self, db: Database) -> None:
         self.db = db
         self._snapshot_lock = threading.Lock()
-        self.open_order_list = pb.OrderList()
-        self._refresh_open_orders()
+        self._open_order_list = pb.OrderList()
+        self._open_stale = True
 
     # orders --------------------------------------------------------------------------------
     def create_order(
@@ -525,18 +526,29 @@ class Store:
             ]
         return order
 
-    def _refresh_open_orders(self) -> None:
-        # Read and swap under one lock, so a slower refresh never replaces a newer one.
-        placeholders = ", ".join("?" * len(OPEN_STATUSES))
+    @property
+    def open_order_list(self) -> pb.OrderList:
+        """Every open order without a cancellation request, oldest first, as bus messages."""
+        # Read and rebuild under one lock: a change committed before the flag was cleared is
+        # in the rows read; one committed after sets the flag again for the next read.
         with self._snapshot_lock:
-            rows = self.db.query(
-                f"SELECT * FROM orders WHERE status IN ({placeholders}) AND cancel_requested = 0"
-                " ORDER BY created_at, id",
-                sorted(OPEN_STATUSES),
-            )
-            self.open_order_list = pb.OrderList(
-                orders=[order_message(_order_dict(r)) for r in rows]
-            )
+            if self._open_stale:
+                self._open_stale = False
+                placeholders = ", ".join("?" * len(OPEN_STATUSES))
+                rows = self.db.query(
+                    f"SELECT * FROM orders WHERE status IN ({placeholders})"
+                    " AND cancel_requested = 0 ORDER BY created_at, id",
+                    sorted(OPEN_STATUSES),
+                )
+                self._open_order_list = pb.OrderList(
+                    orders=[order_message(_order_dict(r)) for r in rows]
+                )
+            return self._open_order_list
+
+    def _refresh_open_orders(self) -> None:
+        """A committed change: the open-order list is rebuilt when next read."""
+        with self._snapshot_lock:
+            self._open_stale = True
 
 
 def order_message(order: dict[str, Any]) -> pb.Order:

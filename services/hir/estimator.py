@@ -38,6 +38,15 @@ Blocking edges
     exact incremental update, ``F' = min(F, F[:,a] + w + F[b,:], F[:,b] + w + F[a,:])``.
     Positions are always associated with all edges, blocked or not (a robot blocking an edge
     does not move the walls); only ``F``, paths and :meth:`RoadGraph.neighbors` see the block.
+Large graphs
+    Above :data:`DENSE_MAX_NODES` nodes ``F`` is never held whole (``n²`` floats: 11 GB for
+    the 37,756 walkable cells of ``warehouse-20-40-10-2-2``). Rows are computed when asked for
+    (scipy Dijkstra from those sources over the current weights; the graph is undirected, so
+    a row is also a column), and the latest :data:`LAZY_ROWS_KEPT` are kept. Blocking an edge
+    that lies on no shortest path of a kept row's source keeps them; any other change of the
+    weights drops every kept row (exact, like the dense recomputation). Node indices then
+    follow the input order. :attr:`RoadGraph.distance_matrix` still returns all of ``F``,
+    computed in full: only for tests on such graphs.
 Walkable space
     On a road graph a point is walkable iff it lies within ``walkable_margin`` of an edge
     segment: 0.5 m for a layout's human graph (half its 1 m node spacing: an aisle, never
@@ -125,7 +134,7 @@ from typing import TYPE_CHECKING, Literal, NamedTuple
 
 import numpy as np
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import floyd_warshall, shortest_path
+from scipy.sparse.csgraph import dijkstra, floyd_warshall, shortest_path
 from scipy.spatial import cKDTree
 
 if TYPE_CHECKING:
@@ -171,6 +180,12 @@ _CORE_NODES = 32
 _MIN_ELIMINATED_SHARE = 0.15
 _DENSE_CORE_MAX = 300
 _BRUTE_FORCE_EDGES = 1024
+DENSE_MAX_NODES = 8192
+"""Largest graph that holds the whole matrix ``F`` (8192 nodes: 512 MB); larger graphs (an
+imported warehouse's floor: tens of thousands of nodes, where ``F`` would take gigabytes)
+compute rows of ``F`` on demand (see *Large graphs* in the module docstring)."""
+LAZY_ROWS_KEPT = 256
+"""Rows of ``F`` a large graph keeps (least recently used first out)."""
 
 
 # --------------------------------------------------------------------------- distance matrix
@@ -468,8 +483,9 @@ class RoadGraph:
             k = int(np.argmin(lengths))
             a, b = ids[given_edges[k, 0]], ids[given_edges[k, 1]]
             raise ValueError(f"edge ({a!r}, {b!r}) has zero length")
-        self._plan = _DistancePlan(len(ids), given_edges)
-        position = self._plan.position
+        self._lazy = len(ids) > DENSE_MAX_NODES
+        self._plan = None if self._lazy else _DistancePlan(len(ids), given_edges)
+        position = np.arange(len(ids)) if self._plan is None else self._plan.position
         order = np.argsort(position)
         self.ids: tuple[NodeId, ...] = tuple(ids[i] for i in order)
         """Node ids by internal index."""
@@ -492,7 +508,9 @@ class RoadGraph:
         self._blocked = np.zeros(len(lengths), dtype=bool)
         self._neighbour, self._neighbour_edge = self._neighbour_table()
         self._segments = self._segment_geometry()
-        self._matrix = self._compute()
+        self._kept_rows: dict[int, np.ndarray] = {}  # large graphs: source -> row of F
+        self._sparse: csr_matrix | None = None  # large graphs: current weights, for Dijkstra
+        self._matrix = np.empty((0, 0)) if self._lazy else self._compute()
 
     @classmethod
     def from_layout(
@@ -526,15 +544,30 @@ class RoadGraph:
 
     @property
     def distance_matrix(self) -> np.ndarray:
-        """``F``: ``(n, n)`` shortest-path distances (m), ``inf`` if unreachable; read-only."""
+        """``F``: ``(n, n)`` shortest-path distances (m), ``inf`` if unreachable; read-only.
+
+        On a large graph (module docstring) this computes the whole of ``F`` each time.
+        """
+        if self._lazy:
+            full = self._dijkstra(np.arange(len(self.ids)))
+            full.flags.writeable = False
+            return full
         return self._matrix
+
+    @property
+    def large(self) -> bool:
+        """Whether rows of ``F`` are computed on demand (module docstring, *Large graphs*)."""
+        return self._lazy
 
     def distance(self, a: NodeId, b: NodeId) -> float:
         """Shortest-path distance from ``a`` to ``b`` in metres (``inf`` when unreachable)."""
-        return float(self._matrix[self.index[a], self.index[b]])
+        return float(self._row(self.index[a])[self.index[b]])
 
     def recompute(self) -> np.ndarray:
         """Compute ``F`` afresh from the current (un)blocked edges; returns it."""
+        if self._lazy:
+            self._forget()
+            return self.distance_matrix
         self._matrix = self._compute()
         self.version += 1
         return self._matrix
@@ -556,6 +589,19 @@ class RoadGraph:
             return
         self._blocked[k] = True
         i, j = self.edges[k]
+        if self._lazy:
+            # Kept rows stay exact if the edge is on no shortest path from their sources
+            # (|F[s,i] - F[s,j]| < w; both infinite: unreachable either way).
+            w = self.lengths[k]
+            if all(
+                not np.isfinite(row[i]) or abs(row[i] - row[j]) < w
+                for row in self._kept_rows.values()
+            ):
+                self._sparse = None
+                self.version += 1
+                return
+            self._forget()
+            return
         if self._matrix[i, j] < self.lengths[k]:
             return  # the edge lies on no shortest path: F is unchanged
         self.recompute()
@@ -566,6 +612,9 @@ class RoadGraph:
         if not self._blocked[k]:
             return
         self._blocked[k] = False
+        if self._lazy:
+            self._forget()
+            return
         i, j = self.edges[k]
         w = self.lengths[k]
         f = self._matrix
@@ -577,7 +626,7 @@ class RoadGraph:
     def predecessors(self, source: NodeId) -> np.ndarray:
         """Predecessor of every node on a shortest path from ``source`` (-1: none), from ``F``."""
         s = self.index[source]
-        row = self._matrix[s]
+        row = self._row(s)
         hop = np.append(self._weights(), np.inf)[self._neighbour_edge]
         best = np.argmin(row[self._neighbour] + hop, axis=1)
         pred = self._neighbour[np.arange(len(row)), best]
@@ -588,7 +637,7 @@ class RoadGraph:
     def path(self, a: NodeId, b: NodeId) -> list[NodeId]:
         """Shortest node path from ``a`` to ``b``, both included; ValueError if unreachable."""
         i, j = self.index[a], self.index[b]
-        if not np.isfinite(self._matrix[i, j]):
+        if not np.isfinite(self._row(i)[j]):
             raise ValueError(f"no path from {a!r} to {b!r}")
         pred = self.predecessors(a)
         nodes = [j]
@@ -668,7 +717,7 @@ class RoadGraph:
         """:meth:`walkable` and :meth:`travel_distances` of the same points in one pass."""
         points = np.asarray(points, dtype=float).reshape(-1, 2)
         edges, gaps = self.nearest_edges(points)
-        columns = self._matrix[:, targets]
+        columns = self._columns(targets)
         first, second = self.edges[edges, 0], self.edges[edges, 1]
         via_first = np.hypot(*(points - self.xy[first]).T)[:, None] + columns[first]
         via_second = np.hypot(*(points - self.xy[second]).T)[:, None] + columns[second]
@@ -694,8 +743,52 @@ class RoadGraph:
     def _weights(self) -> np.ndarray:
         return np.where(self._blocked, np.inf, self.lengths)
 
+    def _row(self, source: int) -> np.ndarray:
+        """Row ``source`` of ``F`` (read-only)."""
+        if not self._lazy:
+            return self._matrix[source]
+        return self._rows(np.array([source]))[0]
+
+    def _columns(self, targets: np.ndarray) -> np.ndarray:
+        """``F[:, targets]``: ``(n, len(targets))``."""
+        if not self._lazy:
+            return self._matrix[:, targets]
+        return self._rows(np.asarray(targets, dtype=np.intp).reshape(-1)).T
+
+    def _rows(self, sources: np.ndarray) -> np.ndarray:
+        """Large graphs: rows ``sources`` of ``F``, from the kept ones or computed now."""
+        kept = self._kept_rows
+        missing = sorted({int(s) for s in sources if int(s) not in kept})
+        if missing:
+            for source, row in zip(missing, self._dijkstra(np.array(missing)), strict=True):
+                row.flags.writeable = False
+                kept[source] = row
+        rows = []
+        for source in sources:
+            row = kept.pop(int(source))
+            kept[int(source)] = row  # most recently used last
+            rows.append(row)
+        while len(kept) > max(LAZY_ROWS_KEPT, len(sources)):
+            kept.pop(next(iter(kept)))
+        return np.stack(rows) if rows else np.empty((0, len(self.ids)))
+
+    def _dijkstra(self, sources: np.ndarray) -> np.ndarray:
+        if self._sparse is None:
+            free = ~self._blocked
+            a, b = self.edges[free, 0], self.edges[free, 1]
+            n = len(self.ids)
+            self._sparse = csr_matrix((self.lengths[free], (a, b)), shape=(n, n))
+        return np.atleast_2d(dijkstra(self._sparse, directed=False, indices=sources))
+
+    def _forget(self) -> None:
+        """Large graphs: the weights changed; drop every kept row."""
+        self._kept_rows.clear()
+        self._sparse = None
+        self.version += 1
+
     def _compute(self) -> np.ndarray:
         """Fresh ``F`` from the current weights (the plan numbers edges like :attr:`edges`)."""
+        assert self._plan is not None
         matrix = self._plan.distances(self._weights())
         matrix.flags.writeable = False
         return matrix
@@ -830,7 +923,7 @@ class GridGraph(RoadGraph):
             nodes[~walkable] = self._node_tree.query(points[~walkable])[1]
         seen = self._seen[nodes]
         gaps = np.hypot(*(self.xy[seen] - points[:, None, :]).transpose(2, 0, 1))
-        return walkable, (gaps[..., None] + self._matrix[seen][..., targets]).min(axis=1)
+        return walkable, (gaps[..., None] + self._columns(targets)[seen]).min(axis=1)
 
     def nearest_node(self, x: float, y: float) -> NodeId:
         """The node of the cell of ``(x, y)`` if free, else the nearest node."""

@@ -217,7 +217,15 @@ class SimLoop:
         self.haps: set[str] = set()
         self.hap_lost = False
         self._fleet_lock = threading.Lock()
-        self._snapshot = world.snapshot()
+        # The world changes only under this lock (inputs and step); the world_state queryable
+        # builds its snapshot under it, on demand: a full snapshot (every rack) per cycle
+        # cost more than the rest of the cycle on large layouts.
+        self._world_lock = threading.Lock()
+        self._tick = world.tick
+        # Real-time clock health: a cycle overruns when its work (publishing, inputs, the
+        # step) ends after the next cycle's wall-clock deadline.
+        self.cycles = self.overruns = self.resyncs = 0
+        self.max_late_s = 0.0
         self.state_qos = QoS.COMMAND if self.lockstep else QoS.STREAM
         self.event_qos = QoS.COMMAND if self.lockstep else QoS.EVENT
         self.recorder = (
@@ -242,11 +250,23 @@ class SimLoop:
         bus.watch_alive(keys.clock_participant(), self.participants.on_token)
         bus.watch_alive(keys.alive("fleet"), self._on_fleet)
         bus.watch_alive(keys.alive("hap"), self._on_hap)
-        bus.serve(keys.rpc("world_state"), lambda _params: self._snapshot)
+        bus.serve(keys.rpc("world_state"), lambda _params: self.world_snapshot())
         ctx.health_counters = self._health
 
     def _health(self) -> dict[str, int]:
-        return {"tick": int(self._snapshot.tick), **self.world.counter_values()}
+        return {
+            "tick": int(self._tick),
+            "cycles": self.cycles,
+            "cycle_overruns": self.overruns,
+            "cycle_max_late_ms": int(self.max_late_s * 1000),
+            "cycle_resyncs": self.resyncs,
+            **self.world.counter_values(),
+        }
+
+    def world_snapshot(self) -> pb.WorldSnapshot:
+        """The whole world as it is between two steps (answers ``@rpc/world_state``)."""
+        with self._world_lock:
+            return self.world.snapshot()
 
     def _on_fleet(self, key: str, alive: bool) -> None:
         self.ctx.log.info("fleet manager " + ("up" if alive else "gone"), extra={"key": key})
@@ -294,12 +314,18 @@ class SimLoop:
                 else:
                     next_deadline += period_wall
                     delay = next_deadline - time.monotonic()
+                    self.cycles += 1
                     if delay > 0:
                         time.sleep(delay)
-                    elif delay < -1.0:
-                        next_deadline = time.monotonic()  # do not try to catch up forever
-                self._apply_inputs()
-                out = world.step()
+                    else:
+                        self.overruns += 1
+                        self.max_late_s = max(self.max_late_s, -delay)
+                        if delay < -1.0:
+                            self.resyncs += 1
+                            next_deadline = time.monotonic()  # do not catch up forever
+                with self._world_lock:
+                    self._apply_inputs()
+                    out = world.step()
                 events = out.events
                 for order in out.orders:
                     self.ctx.bus.publish(self.keys.orders_new(), order, QoS.COMMAND)
@@ -339,9 +365,9 @@ class SimLoop:
     def _publish(self, events: list[pb.Event]) -> None:
         bus, keys, world = self.ctx.bus, self.keys, self.world
         world.counters.bus_rejects = bus.stats.get("rejected")
-        self._snapshot = world.snapshot()
-        bus.publish(keys.robot_states(), self._snapshot.robots, self.state_qos)
-        bus.publish(keys.human_states(), self._snapshot.humans, self.state_qos)
+        self._tick = world.tick
+        bus.publish(keys.robot_states(), world.robot_states(), self.state_qos)
+        bus.publish(keys.human_states(), world.human_states(), self.state_qos)
         for event in events:
             bus.publish(keys.events(event.WhichOneof("kind") or "unknown"), event, self.event_qos)
 

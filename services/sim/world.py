@@ -729,9 +729,10 @@ class World:
 
     def snapshot(self) -> pb.WorldSnapshot:
         """The whole world now, for late joiners."""
+        carriers = {r.carried_rack: r.id for r in self.robots.values() if r.carried_rack}
         racks = [
             pb.RackState(
-                id=rack_id, node=node, carried_by=self._carrier(rack_id) if not node else ""
+                id=rack_id, node=node, carried_by=carriers.get(rack_id, "") if not node else ""
             )
             for rack_id, node in sorted(self.rack_node.items())
         ]
@@ -756,6 +757,3 @@ class World:
             tick=self.tick,
             layout_name=self.layout.name,
         )
-
-    def _carrier(self, rack_id: str) -> str:
-        return next((r.id for r in self.robots.values() if r.carried_rack == rack_id), "")

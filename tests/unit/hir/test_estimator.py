@@ -405,3 +405,33 @@ def test_large_graphs_find_nearest_edges_through_the_midpoint_tree() -> None:
     closest = a + t[..., None] * (b - a)
     brute = np.hypot(*(points[:, None] - closest).transpose(2, 0, 1)).min(axis=1)
     assert np.allclose(gaps, brute)
+
+
+# --------------------------------------------------------------------------- large graphs
+
+
+def test_a_large_graph_computes_rows_on_demand_and_agrees_with_the_dense_one(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    dense = RoadGraph.from_layout(LAYOUT)
+    monkeypatch.setattr("services.hir.estimator.DENSE_MAX_NODES", 100)
+    monkeypatch.setattr("services.hir.estimator.LAZY_ROWS_KEPT", 8)
+    lazy = RoadGraph.from_layout(LAYOUT)
+    assert lazy.large and not dense.large
+    goals = list(LAYOUT.human_goals)
+    points = walk(dense, dense.path(SW, NE))
+    edges = [LAYOUT.human_edges[k] for k in (0, 40, 80, 120, 160)]
+    for step in range(len(edges) * 2):
+        a, b = edges[step % len(edges)]
+        for graph in (dense, lazy):
+            (graph.unblock_edge if step >= len(edges) else graph.block_edge)(a, b)
+        for x, y in [(SW, NE), (NW, SE), (SE, NE), (a, b), (goals[0], a)]:
+            assert lazy.distance(x, y) == pytest.approx(dense.distance(x, y))
+        assert_road_path(lazy, lazy.path(SW, NE), SW, NE)  # ties may break differently
+        walk_d = dense.walkable_and_distances(points, np.array([dense.index[g] for g in goals]))
+        walk_l = lazy.walkable_and_distances(points, np.array([lazy.index[g] for g in goals]))
+        assert np.array_equal(walk_d[0], walk_l[0])
+        assert np.allclose(walk_d[1], walk_l[1])
+        assert len(lazy._kept_rows) <= 8, "kept rows are not bounded"
+    order = [lazy.index[n] for n in dense.ids]
+    assert np.allclose(lazy.distance_matrix[np.ix_(order, order)], dense.distance_matrix)

@@ -1,0 +1,597 @@
+"""The whole stack under load: many robots and workers in real time at x1.
+
+**Setup.** A large layout is imported from the MovingAI map ``warehouse-20-40-10-2-2``
+(340 x 164 cells, 54,756 nodes, 16,000 racks) with ``STATIONS`` picking stations and one
+charger per robot; a scenario with ``robots`` robots on the chargers, ``workers`` workers and
+a Poisson stream of orders for random racks at ``rate`` orders per second (default
+``robots / JOB_CYCLE_S``: enough to keep every robot busy if a job takes ``JOB_CYCLE_S`` s
+from assignment back to a charger on this map). ``--layout default`` runs the same on the
+shipped layout (for the short smoke variant).
+
+The real services run as processes over a real router, as ``aisle up`` starts them: an
+``aisle router`` on a free 127.0.0.1 port, then ``fleet``, ``hap``, ``hir`` and ``gateway``
+(uvicorn, its own SQLite file) under a site key of their own; the simulator (``--clock
+realtime --speed 1``, workers following ``hap``) starts once the other three are registered
+on its clock. It releases the scenario's orders on the bus at their times, like any order
+source. ``hap`` runs with ``--interrupt near`` (``--interrupt all`` to change it): with the
+paper's default every worker replan interrupts and replans *every* robot, 800 plans on this
+map for one worker's step aside, which no fleet of this size can absorb in real time.
+
+A monitor in this process (one more zenoh client) follows the order statuses, every
+``replan`` event (with its planning latency), the health beacons and the robot states, and
+samples each service's resident memory from ``/proc`` every ``SAMPLE_S`` seconds.
+
+**Reported** for the run: robots, workers, duration; orders offered, planned (got their
+first plan: ``fetching``), done, failed; the backlog of unplanned jobs (``unplanned``:
+offered, not yet planned, not failed) over time, and its slope over the second half of the
+run (orders per sim minute; the fleet *keeps up* when that slope stays under 2 % of the
+offered rate and under 30 s worth of orders are unplanned at the end); the fleet's own count
+of queued orders next to it; plan latency p50/p95/max of the
+fleet's own plans (the ``latency_us`` of its replan events, the repair step's moved robots
+excluded); the simulator's cycle overruns (cycles whose work ended past the next cycle's
+wall-clock deadline), its worst lateness and the achieved sim seconds per wall second;
+ticks the fleet skipped to catch up; peak memory (VmHWM) per service and resident memory in
+the middle and at the end of the run (and its growth over the second half); collisions; and
+*stuck robots*: a robot that holds a job (an order it is fetching, delivering or returning)
+and has not moved for more than ``stuck_s`` sim seconds (the longest such stillness is
+reported too). The monitor reads robot states once per sim second.
+
+**Baseline in the same run**: the same stack and map at ``baseline_robots`` robots (default
+50) with the order rate scaled in proportion, same duration; and, in each run, the offered
+order rate against the completed one.
+
+**Soak**: ``--layout default --robots 20 --workers 1 --speed 10 --duration 3600
+--baseline-robots 0`` (an hour of sim time in six minutes; ``tests/integration/
+test_load_benchmarks.py`` has it as a slow test and a short variant).
+
+Run: ``python -m benchmarks scale`` (800 robots, 10 workers, 300 s, baseline 50 robots:
+about 12 minutes), or ``python -m benchmarks.scale --robots 200 --duration 120`` for a
+variant; every option also reads ``AISLE_SCALE_<OPTION>`` from the environment (e.g.
+``AISLE_SCALE_ROBOTS=400``). Writes ``benchmarks/results/scale.json`` (``--out`` elsewhere).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import secrets
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from benchmarks.common import REPO, calibrate, write_result
+from services.common.bus import Bus, open_session, zenoh_config
+from services.common.importers import import_movingai
+from services.common.keys import Keys
+from services.common.layout import Layout, load_layout, save_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.settings import ServiceSettings
+from services.sim.scenario import generate_scenario, save_scenario
+
+NAME = "scale"
+LARGE_MAP = Path(
+    "/work/shared/data/movingai_mapf/warehouse-20-40-10-2-2/warehouse-20-40-10-2-2.map"
+)
+STATIONS = 40
+"""Picking stations on the large map (10 s per pick: at most 4 orders per second)."""
+JOB_CYCLE_S = 300.0
+"""Assumed seconds from assignment back to a charger per job, for the default order rate."""
+SAMPLE_S = 2.0
+"""Sampling period of the backlog and memory time series (wall seconds)."""
+SERVICES = ("fleet", "hap", "hir", "gateway")
+"""Started before the simulator, in this order."""
+S = pb.OrderStatusCode
+
+
+@dataclass(slots=True)
+class Options:
+    """What one benchmark invocation measures."""
+
+    robots: int = 800
+    workers: int = 10
+    duration: float = 300.0
+    rate: float = 0.0  # orders per second; 0: robots / JOB_CYCLE_S
+    baseline_robots: int = 50  # 0: no baseline run
+    layout: str = "large"  # "large" (MovingAI) or "default"
+    seed: int = 1
+    speed: float = 1.0  # sim seconds per wall second (the soak runs at 10)
+    stuck_s: float = 120.0  # a robot holding a job and still for longer (sim s) is stuck
+    interrupt: str = "near"  # hap --interrupt: "near" (robots near the worker) or "all"
+    out: str = ""  # result file; default benchmarks/results/scale.json
+
+
+def parse_options(argv: list[str] | None = None) -> Options:
+    """Options from the command line, defaulting to ``AISLE_SCALE_<NAME>`` variables."""
+    defaults = Options()
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.scale", description=__doc__)
+    for name in Options.__dataclass_fields__:
+        default = getattr(defaults, name)
+        env = os.environ.get(f"AISLE_SCALE_{name.upper()}")
+        value = type(default)(env) if env is not None else default
+        parser.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=value)
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    return Options(**vars(args))
+
+
+# --------------------------------------------------------------------------- processes
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _wait_for_port(port: int, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+
+
+@dataclass
+class Child:
+    """A service process with its log file."""
+
+    name: str
+    proc: subprocess.Popen[bytes]
+    log: Path
+
+    def tail(self, lines: int = 15) -> str:
+        """The last lines of its log."""
+        return "\n".join(self.log.read_text(errors="replace").splitlines()[-lines:])
+
+
+def _spawn(name: str, args: list[str], workdir: Path, env: dict[str, str]) -> Child:
+    log = workdir / f"{name}.log"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", *args],
+        cwd=REPO,
+        stdout=log.open("wb"),
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+        env={**os.environ, **env, "PYTHONUNBUFFERED": "1"},
+    )
+    return Child(name, proc, log)
+
+
+def _stop(children: list[Child], grace_s: float = 5.0) -> None:
+    for child in children:
+        if child.proc.poll() is None:
+            os.killpg(child.proc.pid, signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for child in children:
+        try:
+            child.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            os.killpg(child.proc.pid, signal.SIGKILL)
+            child.proc.wait()
+
+
+def proc_memory_mb(pid: int) -> dict[str, float]:
+    """Resident (``rss``) and peak resident (``hwm``) memory of a process, in MB."""
+    out = {}
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(("VmRSS:", "VmHWM:")):
+                key = "rss" if line.startswith("VmRSS") else "hwm"
+                out[key] = round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        pass
+    return out
+
+
+# --------------------------------------------------------------------------- the monitor
+
+
+@dataclass
+class Monitor:
+    """What one more bus client sees of the run (callbacks on zenoh threads, locked)."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    status: dict[str, int] = field(default_factory=dict)  # order -> latest status code
+    planned: set[str] = field(default_factory=set)  # orders that got their first plan
+    offered: int = 0
+    latencies_us: list[int] = field(default_factory=list)
+    replans: Counter[str] = field(default_factory=Counter)
+    health: dict[str, dict[str, int]] = field(default_factory=dict)
+    first_tick: tuple[float, int] | None = None  # (wall, sim_ms)
+    last_tick: tuple[float, int] | None = None
+    stuck_s: float = 120.0
+    holder: dict[str, str] = field(default_factory=dict)  # robot -> order it works on
+    still_since: dict[str, int] = field(default_factory=dict)  # robot -> sim ms
+    position: dict[str, tuple[float, float]] = field(default_factory=dict)
+    longest_still_s: float = 0.0  # the longest a robot holding a job stood still
+    stuck: set[str] = field(default_factory=set)  # robots that stood still over stuck_s
+    _states_ms: int = -(10**9)
+
+    def on_message(self, received: Any) -> None:
+        """Take in one message of the site."""
+        message = received.message
+        with self.lock:
+            if isinstance(message, pb.RobotStates):
+                self._robots(message)
+            elif isinstance(message, pb.OrderStatus):
+                self._holders(message)
+                self.status[message.order_id] = int(message.status)
+                if message.status in (S.ORDER_STATUS_CODE_FETCHING, S.ORDER_STATUS_CODE_DONE):
+                    self.planned.add(message.order_id)
+            elif isinstance(message, pb.Order):
+                self.offered += 1
+            elif isinstance(message, pb.Event) and message.WhichOneof("kind") == "replan":
+                replan = message.replan
+                self.replans[pb.ReplanCause.Name(replan.cause)] += 1
+                if replan.latency_us > 0:  # the repair step's moved robots carry 0
+                    self.latencies_us.append(int(replan.latency_us))
+            elif isinstance(message, pb.ServiceHealth):
+                self.health[message.service] = dict(message.counters)
+            elif isinstance(message, pb.ClockTick):
+                now = (time.monotonic(), int(message.sim_ms))
+                if self.first_tick is None:
+                    self.first_tick = now
+                self.last_tick = now
+
+    def _holders(self, status: pb.OrderStatus) -> None:
+        working = status.status in (
+            S.ORDER_STATUS_CODE_FETCHING,
+            S.ORDER_STATUS_CODE_DELIVERING,
+            S.ORDER_STATUS_CODE_AT_STATION,
+            S.ORDER_STATUS_CODE_RETURNING,
+        )
+        robot = status.robot_id
+        if working and robot and self.holder.get(robot) != status.order_id:
+            self.holder[robot] = status.order_id
+            self.still_since[robot] = int(status.sim_ms)  # idle time before does not count
+        elif not working and robot and self.holder.get(robot) == status.order_id:
+            del self.holder[robot]
+
+    def _robots(self, states: pb.RobotStates) -> None:
+        """Once per sim second: who moved, and for how long each job holder stood still."""
+        now = int(states.sim_ms)
+        if now - self._states_ms < 1000:
+            return
+        self._states_ms = now
+        for robot in states.robots:
+            here = (robot.pose.x, robot.pose.y)
+            before = self.position.get(robot.id)
+            if before is None or abs(here[0] - before[0]) + abs(here[1] - before[1]) > 0.05:
+                self.position[robot.id] = here
+                self.still_since[robot.id] = now
+            elif robot.id in self.holder:
+                still = (now - self.still_since.get(robot.id, now)) / 1000
+                self.longest_still_s = max(self.longest_still_s, still)
+                if still > self.stuck_s:
+                    self.stuck.add(robot.id)
+
+    def counts(self) -> dict[str, int]:
+        """Orders by latest status, and the totals."""
+        with self.lock:
+            by = Counter(self.status.values())
+            return {
+                "offered": self.offered,
+                "planned": len(self.planned),
+                # Offered and neither planned nor failed: the backlog of unplanned jobs (also
+                # orders whose first status has not come back yet).
+                "unplanned": self.offered
+                - len(self.planned)
+                - by[S.ORDER_STATUS_CODE_FAILED]
+                - by[S.ORDER_STATUS_CODE_CANCELLED],
+                "in_progress": sum(
+                    by[c]
+                    for c in (
+                        S.ORDER_STATUS_CODE_FETCHING,
+                        S.ORDER_STATUS_CODE_DELIVERING,
+                        S.ORDER_STATUS_CODE_AT_STATION,
+                        S.ORDER_STATUS_CODE_RETURNING,
+                    )
+                ),
+                "done": by[S.ORDER_STATUS_CODE_DONE],
+                "failed": by[S.ORDER_STATUS_CODE_FAILED],
+                "unseen": self.offered - len(self.status),
+            }
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+def _slope_per_min(points: list[tuple[float, float]]) -> float | None:
+    """Least-squares slope of (seconds, value) points, per minute."""
+    if len(points) < 3:
+        return None
+    xs, ys = [p[0] for p in points], [p[1] for p in points]
+    mx, my = statistics.fmean(xs), statistics.fmean(ys)
+    sxx = sum((x - mx) ** 2 for x in xs)
+    if sxx == 0:
+        return None
+    return round(60 * sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx, 2)
+
+
+# --------------------------------------------------------------------------- one run
+
+
+def build_layout(kind: str, robots: int, workdir: Path) -> tuple[Path, Layout]:
+    """The run's layout file: the large imported map (a charger per robot) or the default."""
+    if kind == "default":
+        layout = load_layout("default")
+    elif kind == "large":
+        layout = import_movingai(LARGE_MAP, stations=STATIONS, chargers=max(robots, 50))
+    else:
+        raise SystemExit(f"unknown layout {kind!r}: large or default")
+    path = save_layout(layout, workdir / "layout.json")
+    return path, layout
+
+
+def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
+    """Run the whole stack once with ``robots`` robots; the measured figures."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    layout_path, layout = build_layout(options.layout, robots, workdir)
+    rate = options.rate * robots / options.robots if options.rate else robots / JOB_CYCLE_S
+    scenario = generate_scenario(
+        layout,
+        options.seed,
+        robots=robots,
+        humans=options.workers,
+        duration_s=options.duration,
+        order_interval_s=1.0 / rate,
+        assignments_per_human=max(30, int(options.duration / 20)),
+        layout_ref=str(layout_path),
+        name=f"scale-r{robots}-h{options.workers}",
+    )
+    scenario_path = save_scenario(scenario, workdir / "scenario.json")
+    site = f"scale{secrets.token_hex(4)}"
+    router_port, http_port = _free_port(), _free_port()
+    endpoint = f"tcp/127.0.0.1:{router_port}"
+    env = {
+        "AISLE_SITE": site,
+        "AISLE_CONNECT": endpoint,
+        "AISLE_LAYOUT": str(layout_path),
+        "AISLE_LOG_LEVEL": "WARNING",
+        "AISLE_API_TOKEN": secrets.token_hex(16),
+        "AISLE_DATABASE_URL": f"sqlite:///{workdir / 'gateway.db'}",
+        "AISLE_PORT": str(http_port),
+    }
+    router = _spawn("router", ["router", "--listen", endpoint], workdir, env)
+    children: list[Child] = []
+    monitor = Monitor(stuck_s=options.stuck_s)
+    session = None
+    try:
+        _wait_for_port(router_port, 20.0)
+        session = open_session(zenoh_config(ServiceSettings(site=site, connect=[endpoint])))
+        keys = Keys(site)
+        bus = Bus(session, keys, name="scale-monitor")
+        bus.subscribe_routes(
+            [
+                (keys.order_status(), pb.OrderStatus),
+                (keys.orders_new(), pb.Order),
+                (keys.events("replan"), pb.Event),
+                (keys.health(), pb.ServiceHealth),
+                (keys.clock_tick(), pb.ClockTick),
+                (keys.robot_states(), pb.RobotStates),
+            ],
+            monitor.on_message,
+        )
+        for name in SERVICES:
+            args = [name, "--interrupt", options.interrupt] if name == "hap" else [name]
+            children.append(_spawn(name, args, workdir, env))
+        _wait_registered(bus, children, ("fleet", "hap", "hir"), timeout=180.0)
+        _wait_for_port(http_port, 60.0)
+        sim_args = ["sim", "--scenario", str(scenario_path), "--clock", "realtime"]
+        sim_args += ["--speed", str(options.speed), "--human-plans", "hap"]
+        sim = _spawn("sim", sim_args, workdir, env)
+        children.insert(0, sim)
+        return _measure(monitor, children, sim, robots, rate, options)
+    finally:
+        _stop(children)
+        if session is not None:
+            session.close()
+        _stop([router])
+
+
+def _wait_registered(
+    bus: Bus, children: list[Child], names: tuple[str, ...], timeout: float
+) -> None:
+    """Wait until every one of ``names`` declared its clock participant token."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        alive = {key.rsplit("/", 1)[-1] for key in bus.alive_now(bus.keys.clock_participant())}
+        if set(names) <= alive:
+            return
+        for child in children:
+            if child.proc.poll() is not None:
+                raise RuntimeError(f"{child.name} exited early:\n{child.tail()}")
+        time.sleep(0.5)
+    raise TimeoutError(f"services not registered on the clock after {timeout} s: {names}")
+
+
+def _measure(
+    monitor: Monitor, children: list[Child], sim: Child, robots: int, rate: float, o: Options
+) -> dict[str, Any]:
+    """Sample until the simulator finishes its duration; then the figures."""
+    started = time.monotonic()
+    series: list[dict[str, Any]] = []
+    memory: dict[str, list[float]] = {c.name: [] for c in children}
+    peak: dict[str, float] = {}
+    limit = o.duration / o.speed * 3 + 120  # the simulator stops itself; this is a safety net
+    while sim.proc.poll() is None:
+        if time.monotonic() - started > limit:
+            raise TimeoutError(f"the simulator did not finish in {limit:.0f} s")
+        for child in children:
+            if child.proc.poll() is not None and child is not sim:
+                raise RuntimeError(f"{child.name} died during the run:\n{child.tail()}")
+        time.sleep(SAMPLE_S)
+        row: dict[str, Any] = {"t_s": round(time.monotonic() - started, 1)}
+        with monitor.lock:
+            tick = monitor.last_tick
+            fleet = dict(monitor.health.get("fleet", {}))
+        row["sim_s"] = round(tick[1] / 1000, 1) if tick else 0.0
+        row.update(monitor.counts())
+        row["fleet_queued"] = fleet.get("queued_orders")
+        row["busy_robots"] = fleet.get("busy_robots")
+        for child in children:
+            mem = proc_memory_mb(child.proc.pid)
+            if "rss" in mem:
+                memory[child.name].append(mem["rss"])
+                peak[child.name] = max(peak.get(child.name, 0.0), mem.get("hwm", 0.0))
+        row["rss_mb"] = {name: values[-1] for name, values in memory.items() if values}
+        series.append(row)
+    time.sleep(3 * SAMPLE_S)  # the last statuses and health beacons
+    for child in children:  # the sim has exited: its peak is the last sampled one
+        mem = proc_memory_mb(child.proc.pid)
+        if "hwm" in mem:
+            peak[child.name] = mem["hwm"]
+    return _figures(monitor, series, memory, peak, robots, rate, o, sim)
+
+
+def _figures(
+    monitor: Monitor,
+    series: list[dict[str, Any]],
+    memory: dict[str, list[float]],
+    peak: dict[str, float],
+    robots: int,
+    rate: float,
+    o: Options,
+    sim: Child,
+) -> dict[str, Any]:
+    counts = monitor.counts()
+    with monitor.lock:
+        latencies = [us / 1000 for us in monitor.latencies_us]
+        health = {k: dict(v) for k, v in monitor.health.items()}
+        replans = dict(monitor.replans)
+        first, last = monitor.first_tick, monitor.last_tick
+        stuck, longest_still = sorted(monitor.stuck), monitor.longest_still_s
+    sim_health = health.get("sim", {})
+    cycles = sim_health.get("cycles", 0)
+    half = [r for r in series if r["sim_s"] >= o.duration / 2]
+    done_half = [(r["sim_s"], r["done"]) for r in half]
+    backlog_slope = _slope_per_min([(r["sim_s"], r["unplanned"]) for r in half])
+    completed_rate = None
+    if len(done_half) >= 2 and done_half[-1][0] > done_half[0][0]:
+        span = done_half[-1][0] - done_half[0][0]
+        completed_rate = round((done_half[-1][1] - done_half[0][1]) / span, 3)
+    wall = last[0] - first[0] if first and last else 0.0
+    sim_factor = round((last[1] - first[1]) / 1000 / wall, 3) if first and last and wall else None
+    final_unplanned = counts["unplanned"]
+    keeps_up = (
+        backlog_slope is not None
+        and backlog_slope <= max(1.0, 0.02 * rate * 60)
+        and final_unplanned <= max(10, rate * 30)
+    )
+    return {
+        "robots": robots,
+        "workers": o.workers,
+        "layout": o.layout,
+        "duration_s": o.duration,
+        "speed": o.speed,
+        "offered_rate_per_s": round(rate, 3),
+        "completed_rate_per_s_second_half": completed_rate,
+        "orders": counts,
+        "keeps_up": keeps_up,
+        "backlog_slope_per_min_second_half": backlog_slope,
+        "plan_latency_ms": {
+            "count": len(latencies),
+            "p50": _round(_percentile(latencies, 0.50)),
+            "p95": _round(_percentile(latencies, 0.95)),
+            "max": _round(max(latencies) if latencies else None),
+        },
+        "replans_by_cause": replans,
+        "robots_stuck": {
+            "bound_s": o.stuck_s,
+            "count": len(stuck),
+            "ids": stuck[:20],
+            "longest_still_with_job_s": round(longest_still, 1),
+        },
+        "sim": {
+            "exit_code": sim.proc.returncode,
+            "cycles": cycles,
+            "cycle_overruns": sim_health.get("cycle_overruns"),
+            "overrun_fraction": round(sim_health.get("cycle_overruns", 0) / cycles, 4)
+            if cycles
+            else None,
+            "cycle_max_late_ms": sim_health.get("cycle_max_late_ms"),
+            "cycle_resyncs": sim_health.get("cycle_resyncs"),
+            "sim_s_per_wall_s": sim_factor,
+            "collisions": sim_health.get("collisions"),
+            "robot_deliveries": sim_health.get("robot_deliveries"),
+        },
+        "fleet": {
+            k: health.get("fleet", {}).get(k)
+            for k in ("ticks_skipped", "plans", "jobs_kept", "queued_orders", "busy_robots")
+        },
+        "peak_memory_mb": peak,
+        "memory_mb": {
+            name: {
+                "middle": values[len(values) // 2] if values else None,
+                "end": values[-1] if values else None,
+                "growth_second_half": round(values[-1] - values[len(values) // 2], 1)
+                if values
+                else None,
+            }
+            for name, values in memory.items()
+        },
+        "series": series,
+    }
+
+
+def _round(value: float | None) -> float | None:
+    return None if value is None else round(value, 2)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run the benchmark (and its baseline) and write the result file."""
+    options = parse_options(argv)
+    calibration = calibrate()
+    with tempfile.TemporaryDirectory(prefix="aisle-scale-") as tmp:
+        runs = {}
+        if options.baseline_robots:
+            runs["baseline"] = run_stack(options.baseline_robots, options, Path(tmp) / "base")
+        runs["load"] = run_stack(options.robots, options, Path(tmp) / "load")
+    load = runs["load"]
+    lat = load["plan_latency_ms"]
+    summary = (
+        f"{load['robots']} robots / {load['workers']} workers, {load['duration_s']:.0f} s: "
+        f"keeps up {load['keeps_up']}, planned {load['orders']['planned']} of "
+        f"{load['orders']['offered']}, unplanned at end {load['orders']['unplanned']}, "
+        f"plan p95 {lat['p95']} ms max {lat['max']} ms, "
+        f"sim overruns {load['sim']['cycle_overruns']}/{load['sim']['cycles']}"
+    )
+    if "baseline" in runs:
+        base = runs["baseline"]
+        summary += (
+            f"; baseline {base['robots']} robots: plan p95 {base['plan_latency_ms']['p95']} ms, "
+            f"overruns {base['sim']['cycle_overruns']}/{base['sim']['cycles']}"
+        )
+    data = {
+        "summary": summary,
+        "options": {k: getattr(options, k) for k in Options.__dataclass_fields__},
+        "calibration": calibration,
+        **runs,
+    }
+    if options.out:
+        import json
+
+        Path(options.out).write_text(json.dumps(data, indent=1) + "\n")
+    else:
+        write_result(NAME, data)
+    print(summary, flush=True)
+    return data
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,95 @@
+"""The load benchmarks in short variants: the whole stack as processes, a REST burst, a soak.
+
+Each runs the benchmark module as ``python -m benchmarks.<name>`` with a small configuration
+and a result file in a temporary folder, then checks the figures it wrote.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SERVICES = {"sim", "fleet", "hap", "hir", "gateway"}
+
+
+def _bench(name: str, out: Path, *args: str, timeout: float) -> dict[str, Any]:
+    command = [sys.executable, "-m", f"benchmarks.{name}", "--out", str(out), *args]
+    done = subprocess.run(
+        command, cwd=REPO, capture_output=True, text=True, timeout=timeout, check=False
+    )
+    assert done.returncode == 0, f"{name} failed:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    return json.loads(out.read_text())
+
+
+def _check_run(run: dict[str, Any], robots: int) -> None:
+    """The shape of one stack run and what must hold in any of them."""
+    assert run["robots"] == robots
+    orders = run["orders"]
+    assert orders["offered"] > 0
+    assert orders["planned"] > 0, "no order got a plan"
+    assert run["plan_latency_ms"]["count"] > 0
+    assert 0 < run["plan_latency_ms"]["p50"] <= run["plan_latency_ms"]["p95"]
+    assert run["plan_latency_ms"]["p95"] <= run["plan_latency_ms"]["max"]
+    sim = run["sim"]
+    assert sim["exit_code"] == 0 and sim["cycles"] > 0
+    assert sim["cycle_overruns"] is not None and sim["collisions"] == 0
+    assert set(run["peak_memory_mb"]) == SERVICES
+    assert all(mb > 0 for mb in run["peak_memory_mb"].values())
+    assert run["series"], "no time series"
+    row = run["series"][-1]
+    assert {"t_s", "sim_s", "offered", "planned", "unplanned", "rss_mb"} <= set(row)
+    assert isinstance(run["keeps_up"], bool)
+    assert run["robots_stuck"]["count"] == 0, run["robots_stuck"]
+
+
+def test_scale_benchmark_short_variant(tmp_path: Path) -> None:
+    """A few robots on the shipped layout, 10x: the stack runs, orders get planned."""
+    data = _bench(
+        "scale",
+        tmp_path / "scale.json",
+        *("--layout", "default", "--robots", "8", "--workers", "1", "--speed", "10"),
+        *("--duration", "150", "--rate", "0.15", "--baseline-robots", "0"),
+        timeout=150,
+    )
+    assert "summary" in data and data["options"]["robots"] == 8
+    _check_run(data["load"], 8)
+    assert "baseline" not in data
+
+
+def test_rest_burst_short_variant(tmp_path: Path) -> None:
+    """A few hundred concurrent POSTs: every order stored once, listed once."""
+    data = _bench(
+        "rest_burst",
+        tmp_path / "burst.json",
+        *("--orders", "300", "--concurrency", "8"),
+        timeout=120,
+    )
+    assert data["orders"] == 300 and data["stored"] == 300 and data["listed"] == 300
+    assert all(data["checks"].values()), data["checks"]
+    post = data["post_latency_ms"]
+    assert post["count"] == 299 and 0 < post["p50"] <= post["p99"] <= post["max"]
+    assert data["get_latency_ms"]["idle"]["count"] > 0
+    assert data["get_latency_ms"]["during_burst"]["count"] > 0
+
+
+@pytest.mark.slow
+def test_soak_an_hour_at_10x(tmp_path: Path) -> None:
+    """An hour of sim time (six minutes): no collision, no stuck robot, memory flat."""
+    data = _bench(
+        "scale",
+        tmp_path / "soak.json",
+        *("--layout", "default", "--robots", "20", "--workers", "1", "--speed", "10"),
+        *("--duration", "3600", "--baseline-robots", "0"),
+        timeout=1200,
+    )
+    run = data["load"]
+    _check_run(run, 20)
+    assert run["orders"]["done"] > 0
+    for service, memory in run["memory_mb"].items():
+        assert memory["growth_second_half"] <= max(30.0, 0.15 * memory["middle"]), service

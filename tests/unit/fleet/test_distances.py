@@ -1,0 +1,38 @@
+"""FastMotionModel: the planner's goal-distance tables, from scipy, in a bounded cache."""
+
+from __future__ import annotations
+
+import pytest
+
+from services.common.layout import load_layout
+from services.common.resources import ResourceGraph
+from services.fleet.distances import FastMotionModel
+from services.fleet.planner import MotionModel
+
+LAYOUT = load_layout("default")
+GRAPH = ResourceGraph.from_layout(LAYOUT)
+
+
+def test_tables_equal_the_planners_own() -> None:
+    reference, fast = MotionModel(GRAPH), FastMotionModel(GRAPH, kept=4)
+    goals = [*sorted(LAYOUT.chargers)[:3], *sorted(LAYOUT.stations)[:2]]
+    goals = [LAYOUT.stations[g].node if g in LAYOUT.stations else g for g in goals]
+    goals += [rack.node for rack in list(LAYOUT.racks.values())[:5]]
+    for goal in goals:
+        expected, got = reference.distances(goal), fast.distances(goal)
+        assert got.keys() == expected.keys(), goal
+        assert all(got[n] == pytest.approx(expected[n], abs=1e-9) for n in expected), goal
+
+
+def test_the_cache_is_bounded_and_least_recently_used() -> None:
+    fast = FastMotionModel(GRAPH, kept=2)
+    a, b, c = sorted(LAYOUT.chargers)[:3]
+    table_a = fast.distances(a)
+    fast.distances(b)
+    assert fast.distances(a) is table_a, "a cached table was computed again"
+    fast.distances(c)  # evicts b, the least recently used
+    assert fast.computed == 3
+    assert fast.distances(a) is table_a
+    fast.distances(b)
+    assert fast.computed == 4, "b should have been evicted and computed again"
+    assert len(fast._tables) == 2

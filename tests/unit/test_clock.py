@@ -1,0 +1,53 @@
+"""LockstepParticipant: ticks in lockstep are handed over one by one; a participant that fell
+behind the real-time clock skips to the newest tick, keeping every input."""
+
+from __future__ import annotations
+
+from services.common.bus import Received
+from services.common.clock import LockstepParticipant
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+
+
+def _participant() -> LockstepParticipant:
+    return LockstepParticipant(bus=None, name="test")  # type: ignore[arg-type]  # no bus used
+
+
+def _tick(n: int, lockstep: bool) -> Received:
+    return Received("t/clock/tick", pb.ClockTick(tick=n, sim_ms=100 * n, lockstep=lockstep))
+
+
+def _states(n: int) -> Received:
+    return Received("t/robots/states", pb.RobotStates(sim_ms=100 * n))
+
+
+def test_realtime_participant_behind_skips_to_the_newest_tick() -> None:
+    participant = _participant()
+    for n in (1, 2, 3):
+        participant._inbox.put(_states(n))
+        participant._inbox.put(_tick(n, lockstep=False))
+    participant._inbox.put(_states(4))  # published before tick 4, which has not come yet
+    step = participant.next_tick(timeout=0)
+    assert step is not None
+    tick, inputs = step
+    assert tick.tick == 3, "the stale ticks 1 and 2 were not skipped"
+    assert [i.message.sim_ms for i in inputs] == [100, 200, 300], "inputs lost or reordered"
+    assert participant.skipped == 2
+    participant._inbox.put(_tick(4, lockstep=False))
+    step = participant.next_tick(timeout=0)
+    assert step is not None
+    assert step[0].tick == 4
+    assert [i.message.sim_ms for i in step[1]] == [400], "tick 4's states went to tick 3"
+
+
+def test_lockstep_ticks_are_never_skipped() -> None:
+    participant = _participant()
+    for n in (1, 2):
+        participant._inbox.put(_states(n))
+        participant._inbox.put(_tick(n, lockstep=True))
+    first = participant.next_tick(timeout=0)
+    second = participant.next_tick(timeout=0)
+    assert first is not None and second is not None
+    assert [first[0].tick, second[0].tick] == [1, 2]
+    assert [i.message.sim_ms for i in first[1]] == [100]
+    assert [i.message.sim_ms for i in second[1]] == [200]
+    assert participant.skipped == 0
