@@ -8,6 +8,8 @@ different machines can be compared (divide by the calibration time to normalise 
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import datetime as dt
 import json
 import os
@@ -16,7 +18,7 @@ import re
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -116,3 +118,23 @@ def write_result(name: str, data: dict[str, Any]) -> Path:
     payload = {"benchmark": name, **data, "machine": machine_facts()}
     path.write_text(json.dumps(payload, indent=1) + "\n")
     return path
+
+
+OptionsT = TypeVar("OptionsT")
+
+
+def parse_dataclass_options(
+    cls: type[OptionsT], env_prefix: str, prog: str, doc: str | None, argv: list[str] | None
+) -> OptionsT:
+    """A benchmark's options (a dataclass of plain-typed fields with defaults) from the
+    command line, ``--some-field``, each defaulting to ``<env_prefix><SOME_FIELD>`` when that
+    variable is set, else to the dataclass's default."""
+    defaults = cls()
+    parser = argparse.ArgumentParser(prog=prog, description=doc)
+    for field in dataclasses.fields(defaults):  # type: ignore[arg-type]
+        default = getattr(defaults, field.name)
+        env = os.environ.get(f"{env_prefix}{field.name.upper()}")
+        value = type(default)(env) if env is not None else default
+        parser.add_argument(f"--{field.name.replace('_', '-')}", type=type(default), default=value)
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    return cls(**vars(args))

@@ -27,15 +27,12 @@ Run: ``python -m benchmarks rest_burst`` (10,000 orders, concurrency 32; a minut
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
-import os
 import random
 import secrets
 import sqlite3
 import statistics
-import sys
 import tempfile
 import time
 import uuid
@@ -45,7 +42,7 @@ from typing import Any
 
 import httpx
 
-from benchmarks.common import calibrate, write_result
+from benchmarks.common import calibrate, parse_dataclass_options, write_result
 from benchmarks.scale import Child, _free_port, _spawn, _stop, _wait_for_port, proc_memory_mb
 from services.common.layout import load_layout
 
@@ -67,15 +64,9 @@ class Options:
 
 def parse_options(argv: list[str] | None = None) -> Options:
     """Options from the command line, defaulting to ``AISLE_BURST_<NAME>`` variables."""
-    defaults = Options()
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.rest_burst", description=__doc__)
-    for name in Options.__dataclass_fields__:
-        default = getattr(defaults, name)
-        env = os.environ.get(f"AISLE_BURST_{name.upper()}")
-        value = type(default)(env) if env is not None else default
-        parser.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=value)
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    return Options(**vars(args))
+    return parse_dataclass_options(
+        Options, "AISLE_BURST_", "python -m benchmarks.rest_burst", __doc__, argv
+    )
 
 
 def _quantiles_ms(seconds: list[float]) -> dict[str, float | int | None]:

@@ -52,7 +52,6 @@ variant; every option also reads ``AISLE_SCALE_<OPTION>`` from the environment (
 
 from __future__ import annotations
 
-import argparse
 import os
 import secrets
 import signal
@@ -68,7 +67,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from benchmarks.common import REPO, calibrate, write_result
+from benchmarks.common import REPO, calibrate, parse_dataclass_options, write_result
 from services.common.bus import Bus, open_session, zenoh_config
 from services.common.importers import import_movingai
 from services.common.keys import Keys
@@ -111,15 +110,9 @@ class Options:
 
 def parse_options(argv: list[str] | None = None) -> Options:
     """Options from the command line, defaulting to ``AISLE_SCALE_<NAME>`` variables."""
-    defaults = Options()
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.scale", description=__doc__)
-    for name in Options.__dataclass_fields__:
-        default = getattr(defaults, name)
-        env = os.environ.get(f"AISLE_SCALE_{name.upper()}")
-        value = type(default)(env) if env is not None else default
-        parser.add_argument(f"--{name.replace('_', '-')}", type=type(default), default=value)
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    return Options(**vars(args))
+    return parse_dataclass_options(
+        Options, "AISLE_SCALE_", "python -m benchmarks.scale", __doc__, argv
+    )
 
 
 # --------------------------------------------------------------------------- processes

@@ -210,11 +210,10 @@ def random_instance(seed: int):
     return table, blocks, request
 
 
-@settings(max_examples=150, deadline=None)
-@given(st.integers(0, 10**6), st.sampled_from([1.0, 0.55, None]))
-def test_ftw_astar_finds_the_space_time_optimum(seed, speed_factor):
-    table, blocks, request = random_instance(seed)
-    model, query = table.model, table.query(request)
+def assert_route_search_optimal(table, blocks, request, query, speed_factor) -> None:
+    """FTW-A* on ``query`` arrives when the brute-force space-time search does (or neither
+    finds a route)."""
+    model = table.model
     lane_times = model.lane_times(speed_factor)
     busy = busy_spans(table, request.owner, blocks)
     horizon = max((e for spans in busy.values() for _, e in spans), default=0) + 60_000
@@ -234,6 +233,14 @@ def test_ftw_astar_finds_the_space_time_optimum(seed, speed_factor):
     except NoPlan:
         found = None
     assert found == expected
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 10**6), st.sampled_from([1.0, 0.55, None]))
+def test_ftw_astar_finds_the_space_time_optimum(seed, speed_factor):
+    table, blocks, request = random_instance(seed)
+    query = table.query(request)
+    assert_route_search_optimal(table, blocks, request, query, speed_factor)
 
 
 def parked_goal_instance(seed: int):
@@ -258,27 +265,8 @@ def test_the_goal_bound_keeps_the_route_search_optimal(seed, speed_factor, bound
     """With and without the raised heuristic the route search finds the brute-force optimum
     when the goal is taken for a while."""
     table, blocks, request = parked_goal_instance(seed)
-    model = table.model
     query = dataclasses.replace(table.query(request), goal_bound=bound)
-    lane_times = model.lane_times(speed_factor)
-    busy = busy_spans(table, request.owner, blocks)
-    horizon = max((e for spans in busy.values() for _, e in spans), default=0) + 60_000
-    expected = brute_force_route(
-        model,
-        lane_times,
-        busy,
-        request.start,
-        request.goal,
-        request.start_ms,
-        query.goal_dwell_ms,
-        table.config.margin_ms,
-        horizon,
-    )
-    try:
-        found = ftw_astar(model, lane_times, table.windows(request), query).arrival_ms
-    except NoPlan:
-        found = None
-    assert found == expected
+    assert_route_search_optimal(table, blocks, request, query, speed_factor)
 
 
 @settings(max_examples=150, deadline=None)
