@@ -43,8 +43,9 @@ from typing import Any
 import httpx
 
 from benchmarks.common import calibrate, parse_dataclass_options, write_result
-from benchmarks.scale import Child, _free_port, _spawn, _stop, _wait_for_port, proc_memory_mb
+from benchmarks.scale import Child, _spawn, _stop, proc_memory_mb
 from services.common.layout import load_layout
+from services.common.net import free_port, wait_for_port
 
 NAME = "rest_burst"
 IDLE_GETS = 200
@@ -206,7 +207,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     calibration = calibrate()
     with tempfile.TemporaryDirectory(prefix="aisle-burst-") as tmp:
         workdir = Path(tmp)
-        router_port, http_port = _free_port(), _free_port()
+        router_port, http_port = free_port(), free_port()
         endpoint = f"tcp/127.0.0.1:{router_port}"
         token = secrets.token_hex(16)
         db_path = workdir / "gateway.db"
@@ -221,10 +222,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         router = _spawn("router", ["router", "--listen", endpoint], workdir, env)
         children: list[Child] = []
         try:
-            _wait_for_port(router_port, 20.0)
+            wait_for_port(router_port, 20.0)
             gateway = _spawn("gateway", ["gateway"], workdir, env)
             children.append(gateway)
-            _wait_for_port(http_port, 60.0)
+            wait_for_port(http_port, 60.0)
             run = asyncio.run(_run(f"http://127.0.0.1:{http_port}", token, options))
             memory = proc_memory_mb(gateway.proc.pid)
         finally:

@@ -55,7 +55,6 @@ from __future__ import annotations
 import os
 import secrets
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -72,6 +71,7 @@ from services.common.bus import Bus, open_session, zenoh_config
 from services.common.importers import import_movingai
 from services.common.keys import Keys
 from services.common.layout import Layout, load_layout, save_layout
+from services.common.net import free_port, wait_for_port
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.settings import ServiceSettings
 from services.sim.scenario import generate_scenario, save_scenario
@@ -116,22 +116,6 @@ def parse_options(argv: list[str] | None = None) -> Options:
 
 
 # --------------------------------------------------------------------------- processes
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def _wait_for_port(port: int, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
 @dataclass
@@ -349,7 +333,7 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     )
     scenario_path = save_scenario(scenario, workdir / "scenario.json")
     site = f"scale{secrets.token_hex(4)}"
-    router_port, http_port = _free_port(), _free_port()
+    router_port, http_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{router_port}"
     env = {
         "AISLE_SITE": site,
@@ -365,7 +349,7 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     monitor = Monitor(stuck_s=options.stuck_s)
     session = None
     try:
-        _wait_for_port(router_port, 20.0)
+        wait_for_port(router_port, 20.0)
         session = open_session(zenoh_config(ServiceSettings(site=site, connect=[endpoint])))
         keys = Keys(site)
         bus = Bus(session, keys, name="scale-monitor")
@@ -384,7 +368,7 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
             args = [name, "--interrupt", options.interrupt] if name == "hap" else [name]
             children.append(_spawn(name, args, workdir, env))
         _wait_registered(bus, children, ("fleet", "hap", "hir"), timeout=180.0)
-        _wait_for_port(http_port, 60.0)
+        wait_for_port(http_port, 60.0)
         sim_args = ["sim", "--scenario", str(scenario_path), "--clock", "realtime"]
         sim_args += ["--speed", str(options.speed), "--human-plans", "hap"]
         sim = _spawn("sim", sim_args, workdir, env)

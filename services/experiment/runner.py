@@ -25,7 +25,6 @@ import json
 import os
 import resource
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -36,6 +35,7 @@ from pathlib import Path
 from typing import IO, Any, TextIO
 
 from services.common.errors import AisleError, ConfigError
+from services.common.net import free_port, wait_for_port
 
 PAPER_MODES = ("nhir", "shir", "phir")
 """The paper's modes, in its column order."""
@@ -181,13 +181,6 @@ def hir_mode_flag() -> str | None:
     if result.returncode != 0:
         return None
     return "--hir-mode" if "--hir-mode" in result.stdout else "--mode"
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def plan_runs(config: ExperimentConfig) -> list[RunSpec]:
@@ -512,15 +505,12 @@ class ExperimentRunner:
 
 
 def _wait_for_port(port: int, proc: subprocess.Popen[bytes], timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise AisleError(f"experiment: the router exited with code {proc.returncode}")
-        with socket.socket() as sock:
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise AisleError(f"experiment: the router does not listen on 127.0.0.1:{port}")
+    try:
+        wait_for_port(port, timeout_s, proc)
+    except ChildProcessError:
+        raise AisleError(f"experiment: the router exited with code {proc.returncode}") from None
+    except TimeoutError:
+        raise AisleError(f"experiment: the router does not listen on 127.0.0.1:{port}") from None
 
 
 # ---------------------------------------------------------------------------------- outputs

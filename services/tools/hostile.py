@@ -51,6 +51,17 @@ _UNSIGNED = (0, 2**64 - 1, 2**63, 1)
 _INT32 = (-(2**31), 2**31 - 1, -1)
 _UINT32 = (0, 2**32 - 1)
 _ENUMS = (999, -7, 2**31 - 1)  # never a value the schema defines: no legitimate command
+
+_NUMBERS: dict[int, tuple] = {
+    FieldDescriptor.CPPTYPE_DOUBLE: _DOUBLES,
+    FieldDescriptor.CPPTYPE_FLOAT: _DOUBLES,
+    FieldDescriptor.CPPTYPE_INT64: _SIGNED,
+    FieldDescriptor.CPPTYPE_UINT64: _UNSIGNED,
+    FieldDescriptor.CPPTYPE_INT32: _INT32,
+    FieldDescriptor.CPPTYPE_UINT32: _UINT32,
+    FieldDescriptor.CPPTYPE_ENUM: _ENUMS,
+}
+"""The hostile values of each numeric field type."""
 _BAD_IDS = ("a/b", "*", "**", "$*", "x" * 300, "with space", "@v1", "..", "é/é")
 _STRINGS = ("", "\x00\x01", "é" * 500, "n99999_99999", "R_nope", "x" * 5000, "a|b|c", "phir")
 _EVENT_KINDS = ("rack_delivered", "plan_rejected", "replan", "human_replan", "fuzz")
@@ -227,18 +238,9 @@ class HostilePayloads:
     def _scalar(self, fd: FieldDescriptor) -> object:
         rng = self.rng
         cpp = fd.cpp_type
-        if cpp in (FieldDescriptor.CPPTYPE_DOUBLE, FieldDescriptor.CPPTYPE_FLOAT):
-            return rng.choice(_DOUBLES)
-        if cpp == FieldDescriptor.CPPTYPE_INT64:
-            return rng.choice(_SIGNED)
-        if cpp == FieldDescriptor.CPPTYPE_UINT64:
-            return rng.choice(_UNSIGNED)
-        if cpp == FieldDescriptor.CPPTYPE_INT32:
-            return rng.choice(_INT32)
-        if cpp == FieldDescriptor.CPPTYPE_UINT32:
-            return rng.choice(_UINT32)
-        if cpp == FieldDescriptor.CPPTYPE_ENUM:
-            return rng.choice(_ENUMS)
+        numbers = _NUMBERS.get(cpp)
+        if numbers is not None:
+            return rng.choice(numbers)
         if cpp == FieldDescriptor.CPPTYPE_BOOL:
             return rng.random() < 0.5
         if cpp == FieldDescriptor.CPPTYPE_STRING:

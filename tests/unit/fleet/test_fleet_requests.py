@@ -43,6 +43,16 @@ def request(fleet: FleetManager, world: World, **kind) -> pb.FleetReply:
     return fleet.handle(pb.FleetRequest(request_id="q", **kind))
 
 
+def evade_r1(fleet: FleetManager, world: World, aisle: list[str]) -> pb.FleetReply:
+    """Ask the fleet to move r1 out of the way of worker w1, who needs ``aisle`` from 8 s
+    to 30 s from now."""
+    now = world.t_ms
+    evade = pb.EvadeHuman(
+        human_id="w1", windows=windows(aisle, now + 8000, now + 30000), robot_ids=["r1"]
+    )
+    return request(fleet, world, evade=evade)
+
+
 def test_interrupt_holds_robots_until_told_to_replan():
     _layout, world, fleet = setup({"r1": "a3"})
     cycle(world, fleet, 5)  # r1 is not at a charger: it is planned home
@@ -91,14 +101,7 @@ def test_evasion_moves_a_robot_off_the_aisle_the_human_needs():
         lane_id("a5", "a6"),
         lane_id("a6", "a7"),
     ]
-    now = world.t_ms
-    reply = request(
-        fleet,
-        world,
-        evade=pb.EvadeHuman(
-            human_id="w1", windows=windows(aisle, now + 8000, now + 30000), robot_ids=["r1"]
-        ),
-    )
+    reply = evade_r1(fleet, world, aisle)
     assert reply.ok, reply.error
     goal = fleet.robots["r1"].goal
     assert goal not in aisle
@@ -111,14 +114,7 @@ def test_a_late_evading_robot_is_replanned_to_its_refuge_from_where_it_is():
     _layout, world, fleet = setup({"r1": "a5"})
     cycle(world, fleet, 1)
     aisle = ["a4", "a5", "a6", lane_id("a4", "a5"), lane_id("a5", "a6")]
-    now = world.t_ms
-    reply = request(
-        fleet,
-        world,
-        evade=pb.EvadeHuman(
-            human_id="w1", windows=windows(aisle, now + 8000, now + 30000), robot_ids=["r1"]
-        ),
-    )
+    reply = evade_r1(fleet, world, aisle)
     assert reply.ok, reply.error
     refuge, first_plan = fleet.robots["r1"].goal, fleet.robots["r1"].plan_id
     cycle(world, fleet, 3)
