@@ -10,12 +10,18 @@ closed: a process with live callback subscribers otherwise hangs at exit), loggi
 structured, the session opens (waiting for the router if needed), a liveliness token
 ``alive/<service>/<instance>`` is declared and a ServiceHealth beacon starts. On exit, all of
 it is undone in reverse order.
+
+With ``AISLE_PROFILE_DIR`` set in the environment, the service's main thread runs under
+:mod:`cProfile` and writes ``<dir>/<service>-<pid>.prof`` when it stops (read it with
+``python -m pstats``): how the experiment's per-tick costs were found.
 """
 
 from __future__ import annotations
 
+import cProfile
 import faulthandler
 import logging
+import os
 import signal
 import threading
 import time
@@ -107,13 +113,21 @@ def service_context(name: str, settings: ServiceSettings) -> Iterator[ServiceCon
         beacon = threading.Thread(target=_beacon, args=(ctx,), name="health", daemon=True)
         beacon.start()
         log.info("ready")
+        profile_dir = os.environ.get("AISLE_PROFILE_DIR")
+        profiler = cProfile.Profile() if profile_dir else None
         try:
+            if profiler is not None:
+                profiler.enable()
             yield ctx
         except Exception:
             # Whatever escapes a service's loop is a bug: keep its traceback in the log.
             log.exception("service failed")
             raise
         finally:
+            if profiler is not None and profile_dir:
+                profiler.disable()
+                os.makedirs(profile_dir, exist_ok=True)
+                profiler.dump_stats(os.path.join(profile_dir, f"{name}-{os.getpid()}.prof"))
             ctx.stopping.set()
             beacon.join(timeout=2.0)
     finally:

@@ -58,6 +58,10 @@ from services.fleet.planner import (
 log = logging.getLogger("aisle.fleet")
 
 LATENCIES_KEPT = 10_000  # plan latencies kept for inspection (memory stays bounded)
+PRUNE_KEEP_MS = 10_000  # reservations that ended this long ago are forgotten ...
+PRUNE_EVERY_MS = 1_000  # ... this often: pruning walks every timeline, and an interval that
+# ended in the past cannot conflict with a plan starting now, so doing it each 100 ms cycle
+# only cost time (a third of the fleet's CPU in an experiment run)
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
 
 
@@ -154,6 +158,7 @@ class FleetManager:
         )
         self.chargers = sorted(layout.chargers)
         self.now_ms = 0
+        self._pruned_ms = -(10**12)
         self.ignored_states = 0  # robot states of unknown robots or on unknown resources
         self.latencies_us: deque[int] = deque(maxlen=LATENCIES_KEPT)  # the latest plans
         self.plans_made = 0
@@ -501,7 +506,9 @@ class FleetManager:
     def step(self, now_ms: int) -> Outbox:
         """Advance the jobs and plans at sim time ``now_ms``; returns what to publish."""
         self.now_ms = now_ms
-        self.table.prune(now_ms - 10_000)
+        if now_ms - self._pruned_ms >= PRUNE_EVERY_MS or now_ms < self._pruned_ms:
+            self._pruned_ms = now_ms
+            self.table.prune(now_ms - PRUNE_KEEP_MS)
         for view in self._robots():
             self._progress(view)
         self._assign()
