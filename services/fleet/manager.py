@@ -415,7 +415,7 @@ class FleetManager:
         if not robot_ids:
             robot_ids = sorted({o for r, a, b in spans for o in self._owners_near(r, a, b, owner)})
         saved = {rid: self.table.plans.get(rid) for rid in robot_ids}
-        saved_out = len(self._out.plans), len(self._out.events)
+        saved_out = list(self._out.plans), list(self._out.commands), list(self._out.events)
         saved_views = {
             rid: (self.robots[rid].plan_id, self.robots[rid].goal, self.robots[rid].goal_action)
             for rid in robot_ids
@@ -447,8 +447,7 @@ class FleetManager:
                         self._park(view)
                 view.plan_id, view.goal, view.goal_action = saved_views[robot_id]
                 view.evading = False
-            del self._out.plans[saved_out[0] :]
-            del self._out.events[saved_out[1] :]
+            self._out.plans, self._out.commands, self._out.events = saved_out
             return [], failed
         for robot_id in planned:
             self.robots[robot_id].held = False
@@ -523,11 +522,28 @@ class FleetManager:
         simulator before the requester acknowledges the tick.
         """
         out, self._out = self._out, Outbox()
-        # A robot stopped and replanned in one go needs only the new plan (which replaces
-        # the old one); the stop would otherwise be applied after it and cancel it.
-        planned = {plan.robot_id for plan in out.plans}
-        out.commands = [c for c in out.commands if c.robot_id not in planned]
         return out
+
+    def _queue_plan(self, plan: pb.TimedPlan) -> None:
+        """Queue ``plan``; it supersedes what this outbox already holds for its robot.
+
+        One outbox holds at most one instruction per robot, the latest, so the order in
+        which the simulator applies plans and commands of one cycle cannot undo it. (Across
+        outboxes it applies each robot's in the order they were published.)
+        """
+        robot = plan.robot_id
+        self._out.plans = [p for p in self._out.plans if p.robot_id != robot]
+        self._out.commands = [c for c in self._out.commands if c.robot_id != robot]
+        self._out.plans.append(plan)
+
+    def _queue_stop(self, robot_id: str, kind: int, reason: str) -> None:
+        """Queue a stop or interrupt; it supersedes a plan queued for the robot earlier (whose
+        reservations the caller has just given up: the robot must not drive it)."""
+        self._out.plans = [p for p in self._out.plans if p.robot_id != robot_id]
+        self._out.commands = [c for c in self._out.commands if c.robot_id != robot_id]
+        self._out.commands.append(
+            pb.RobotCommand(robot_id=robot_id, kind=kind, reason=reason, sim_ms=self.now_ms)  # type: ignore[arg-type]
+        )
 
     def _robots(self) -> list[RobotView]:
         return [self.robots[r] for r in sorted(self.robots) if self.robots[r].seen]
@@ -732,6 +748,7 @@ class FleetManager:
         self.latencies_us.append(latency_us)
         self.plans_made += 1
         view.mode = "busy" if job is not None and job.phase != Phase.DONE else "free"
+        view.evading = False  # its job's plan now, not a way out of a worker's path
         self._send(view, plan, cause, detail, latency_us, job)
         for owner, moved in self.table.plans.items():
             if owner != view.id and before.get(owner) is not moved and owner in self.robots:
@@ -759,7 +776,7 @@ class FleetManager:
         view.reserved = plan
         view.goal = plan.request.goal
         view.goal_action = plan.request.goal_action
-        self._out.plans.append(
+        self._queue_plan(
             to_timed_plan(
                 plan, plan_id=view.plan_id, job_id=job.id if job else "", created_ms=self.now_ms
             )
@@ -782,18 +799,13 @@ class FleetManager:
         ):
             return  # it drives on along its current plan, still reserved; replanned later
         view.mode = "failed"
+        view.evading = False  # retried as a failed robot (an evading one is never retried)
         view.retry_at_ms = self.now_ms + self.config.retry_ms
-        if view.sim_plan_id:
+        if view.sim_plan_id or view.plan_id:
             # Its plan's reservations are gone (released to make room for another robot):
-            # it must not drive on along it. Stop it where it is and hold that.
-            self._out.commands.append(
-                pb.RobotCommand(
-                    robot_id=view.id,
-                    kind=pb.ROBOT_COMMAND_KIND_STOP,
-                    reason=f"no plan: {reason}",
-                    sim_ms=self.now_ms,
-                )
-            )
+            # it must not drive on along it, nor along one sent this cycle and not yet
+            # applied. Stop it where it is and hold that.
+            self._queue_stop(view.id, pb.ROBOT_COMMAND_KIND_STOP, f"no plan: {reason}")
         view.plan_id = ""
         if view.resource:
             self._hold_place(view, view.resource)
@@ -874,14 +886,7 @@ class FleetManager:
         for owner in victims:
             self.table.release(owner)
         self._hold_place(view, resource)  # where it stands, whatever was planned there
-        self._out.commands.append(
-            pb.RobotCommand(
-                robot_id=view.id,
-                kind=pb.ROBOT_COMMAND_KIND_INTERRUPT,
-                reason=pb.ReplanCause.Name(cause),
-                sim_ms=self.now_ms,
-            )
-        )
+        self._queue_stop(view.id, pb.ROBOT_COMMAND_KIND_INTERRUPT, pb.ReplanCause.Name(cause))
         view.plan_id = ""
         for owner in victims:
             other = self.robots.get(owner)

@@ -5,8 +5,9 @@ Per cycle, in this order (the order is what makes lockstep runs reproducible):
 1. publish the world's states and the events of the last cycle, then ClockTick *k*;
 2. lockstep: wait until every registered participant acknowledged *k* (re-sending *k* every
    second); real time: sleep until the cycle's wall-clock deadline;
-3. apply every plan, robot command and human instruction received, sorted by key (each key
-   has one publisher, whose messages arrive in order);
+3. apply every plan, robot command and human instruction received, grouped (each robot's
+   plans and commands together, every other key on its own: :func:`input_order`) and in
+   arrival order within a group;
 4. step the world by one period.
 
 In lockstep every publication uses the reliable, blocking, high-priority profile, so a
@@ -20,6 +21,7 @@ import gc
 import json
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -49,6 +51,9 @@ class SimSettings(ServiceSettings):
     humans: int = Field(1, ge=0, description="workers of a generated scenario")
     period_ms: int = Field(100, gt=0, description="cycle length in sim milliseconds")
     record: str | None = Field(None, description="write every cycle to this JSONL file")
+    record_plans: bool = Field(
+        False, description="also record every plan applied (large; for finding why robots met)"
+    )
     human_plans: Literal["self", "hap"] = "self"
     wait_for: list[str] = Field(
         default_factory=list, description="lockstep participants to wait for before tick 0"
@@ -126,9 +131,16 @@ class Recorder:
     def _write(self, data: dict[str, object]) -> None:
         self.file.write(json.dumps(data, sort_keys=True, separators=(",", ":")) + "\n")
 
-    def cycle(self, events: list[pb.Event], hir: list[pb.HirReport] = ()) -> None:
+    def cycle(
+        self,
+        events: list[pb.Event],
+        hir: Sequence[pb.HirReport] = (),
+        plans: Sequence[pb.TimedPlan] = (),
+    ) -> None:
         """Record the world as it is after a cycle, with that cycle's events (the simulator's
-        and other services' replans) and the HIR reports it received."""
+        and other services' replans), the HIR reports it received and (with
+        ``record_plans``) the plans it applied, each as ``[robot, plan, job, [[resource,
+        enter_ms, exit_ms, action], ...]]``."""
         world = self.world
         self._write(
             {
@@ -165,6 +177,7 @@ class Recorder:
                     if hir
                     else {}
                 ),
+                **({"plans": [_plan_row(p) for p in plans]} if plans else {}),
             }
         )
 
@@ -173,6 +186,26 @@ class Recorder:
         counters = self.world.counter_values()
         self._write({"kind": "end", "t": self.world.t_ms, "counters": counters})
         self.file.close()
+
+
+def input_order(item: Received) -> str:
+    """The group an input is applied in: sorted by group, and in arrival order within one.
+
+    A robot's plans and commands form one group (they come from the fleet manager's one
+    session, in the order it decided them: a stop sent after a plan in the same cycle must
+    win, and a plan sent after a stop too); every other input is grouped by its key (each
+    key has one publisher). Sorting by group makes the order independent of how messages of
+    different publishers interleaved on the way.
+    """
+    message = item.message
+    if isinstance(message, (pb.TimedPlan, pb.RobotCommand)):
+        return f"robot/{message.robot_id}"
+    return item.key
+
+
+def _plan_row(plan: pb.TimedPlan) -> list[object]:
+    steps = [[s.resource, s.enter_ms, s.exit_ms, s.action] for s in plan.steps]
+    return [plan.robot_id, plan.plan_id, plan.job_id, steps]
 
 
 class _Participants:
@@ -230,6 +263,7 @@ class SimLoop:
         self.participants = _Participants(self.inbox)
         self.foreign_events: list[pb.Event] = []  # other services' events, for the record
         self.hir_reports: list[pb.HirReport] = []  # for the record: detection delay, accuracy
+        self.applied_plans: list[pb.TimedPlan] = []  # for the record, with record_plans
         self.pending: list[Received] = []  # inputs received while waiting for acknowledgements
         self.acks: dict[int, set[str]] = {}
         self.fleets: set[str] = set()
@@ -344,8 +378,10 @@ class SimLoop:
                         self.keys.human_assignment(assignment.human_id), assignment, QoS.COMMAND
                     )
                 if self.recorder:
-                    self.recorder.cycle([*events, *self.foreign_events], self.hir_reports)
-                self.foreign_events, self.hir_reports = [], []
+                    self.recorder.cycle(
+                        [*events, *self.foreign_events], self.hir_reports, self.applied_plans
+                    )
+                self.foreign_events, self.hir_reports, self.applied_plans = [], [], []
                 if time.monotonic() - last_progress > 10.0:
                     last_progress = time.monotonic()
                     self.ctx.log.info(
@@ -395,10 +431,12 @@ class SimLoop:
             world.stop_all_humans("the human-aware planner is gone")
         self._sort_in(self.inbox.drain())
         items, self.pending = self.pending, []
-        for item in sorted(items, key=lambda item: item.key):  # stable: per-key order kept
+        for item in sorted(items, key=input_order):  # stable: arrival order kept per group
             message = item.message
             if isinstance(message, pb.TimedPlan):
                 world.apply_plan(message)
+                if self.settings.record_plans:
+                    self.applied_plans.append(message)
             elif isinstance(message, pb.RobotCommand):
                 world.apply_command(message)
             elif isinstance(message, pb.HumanInstruction):

@@ -139,6 +139,55 @@ def test_a_late_evading_robot_is_replanned_to_its_refuge_from_where_it_is():
     assert world.robots["r1"].node == refuge
 
 
+def test_a_robot_that_loses_its_fresh_evasion_plan_is_stopped_not_left_driving_it():
+    # Found in the experiment: an interrupted robot was sent out of a worker's way, then, in
+    # the same cycle, a replan request found no plan for it. Its reservations were given up
+    # but no stop was sent (the simulator had not reported the evasion plan yet), so it drove
+    # an unreserved path into another robot's.
+    _layout, world, fleet = setup({"r1": "a5"})
+    cycle(world, fleet, 1)
+    request(fleet, world, interrupt=pb.InterruptRobots(all=True, reason="worker"))
+    cycle(world, fleet, 1)
+    assert world.robots["r1"].plan_id == ""
+    aisle = ["a4", "a5", "a6", lane_id("a4", "a5"), lane_id("a5", "a6")]
+    assert evade_r1(fleet, world, aisle).ok
+    published = [fleet.flush()]
+    assert [p.robot_id for p in published[0].plans] == ["r1"]
+    now = world.t_ms
+    everything = windows(list(fleet.graph.lengths), now, now + 60_000)
+    request(fleet, world, human_windows=pb.HumanWindows(human_id="w2", windows=everything))
+    published.append(fleet.flush())
+    stops = [c for c in published[1].commands if c.robot_id == "r1"]
+    assert [c.kind for c in stops] == [pb.ROBOT_COMMAND_KIND_STOP]
+    assert not published[1].plans
+    for out in published:  # in the order published, as the simulator applies one robot's
+        for plan in out.plans:
+            assert world.apply_plan(plan)
+        for command in out.commands:
+            world.apply_command(command)
+    for _ in range(20):
+        world.step()
+    assert world.robots["r1"].node == "a5", "it stays where its place is reserved"
+    view = fleet.robots["r1"]
+    assert view.mode == "failed" and not view.evading, "retried later as a failed robot"
+    assert fleet.table.plans["r1"].steps[0].resource == "a5"
+
+
+def test_one_outbox_holds_only_the_latest_instruction_per_robot():
+    _layout, world, fleet = setup({"r1": "a5"})
+    cycle(world, fleet, 1)
+    view = fleet.robots["r1"]
+    fleet._stand_firm(view, pb.REPLAN_CAUSE_DELAY)  # a stop ...
+    assert fleet._plan_current(view, None, pb.REPLAN_CAUSE_DELAY)  # ... then a plan: it wins
+    out = fleet.flush()
+    assert [p.robot_id for p in out.plans] == ["r1"] and not out.commands
+    assert fleet._plan_current(view, None, pb.REPLAN_CAUSE_DELAY)  # a plan ...
+    fleet._stand_firm(view, pb.REPLAN_CAUSE_DELAY)  # ... then a stop: it wins
+    out = fleet.flush()
+    assert not out.plans
+    assert [(c.robot_id, c.kind) for c in out.commands] == [("r1", pb.ROBOT_COMMAND_KIND_INTERRUPT)]
+
+
 def test_evasion_is_all_or_nothing():
     _layout, world, fleet = setup({"r1": "a5"})
     cycle(world, fleet, 1)
