@@ -106,6 +106,7 @@ class Options:
     stuck_s: float = 120.0  # a robot holding a job and still for longer (sim s) is stuck
     interrupt: str = "near"  # hap --interrupt: "near" (robots near the worker) or "all"
     out: str = ""  # result file; default benchmarks/results/scale.json
+    keep: str = ""  # keep each run's folder (service logs, scenario, layout) under this one
 
 
 def parse_options(argv: list[str] | None = None) -> Options:
@@ -535,10 +536,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     options = parse_options(argv)
     calibration = calibrate()
     with tempfile.TemporaryDirectory(prefix="aisle-scale-") as tmp:
+        work = Path(options.keep or tmp)
         runs = {}
         if options.baseline_robots:
-            runs["baseline"] = run_stack(options.baseline_robots, options, Path(tmp) / "base")
-        runs["load"] = run_stack(options.robots, options, Path(tmp) / "load")
+            runs["baseline"] = run_stack(options.baseline_robots, options, work / "base")
+        runs["load"] = run_stack(options.robots, options, work / "load")
     load = runs["load"]
     lat = load["plan_latency_ms"]
     summary = (

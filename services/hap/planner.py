@@ -56,6 +56,11 @@ from services.common.resources import ResourceGraph
 
 log = logging.getLogger("aisle.hap")
 
+SAFETY_RELEASE_MARGIN_M = 0.25
+"""A robot in its safety stop within safety region 1 plus this margin of a worker is taken to
+be held there by that worker (it stops while a worker is inside region 1; the margin covers
+the worker's sway)."""
+
 Mode = Literal["nhir", "shir", "phir"]
 
 
@@ -227,6 +232,31 @@ class HumanGeometry:
             for other, length in self.adjacency[node]:
                 if other in forbidden or (allowed is not None and other not in allowed):
                     continue
+                nd = d + length
+                if nd < dist.get(other, math.inf):
+                    dist[other] = nd
+                    previous[other] = node
+                    heapq.heappush(heap, (nd, other))
+        return None
+
+    def path_out_of(self, start: str, crowded: set[str]) -> list[str] | None:
+        """The shortest walking path from ``start`` to the nearest node not in ``crowded``
+        (None when every reachable node is crowded or the start itself is not)."""
+        if start not in crowded:
+            return None
+        dist = {start: 0.0}
+        previous: dict[str, str] = {}
+        heap = [(0.0, start)]
+        while heap:
+            d, node = heapq.heappop(heap)
+            if node not in crowded:
+                path = [node]
+                while path[-1] != start:
+                    path.append(previous[path[-1]])
+                return path[::-1]
+            if d > dist[node]:
+                continue
+            for other, length in self.adjacency[node]:
                 nd = d + length
                 if nd < dist.get(other, math.inf):
                     dist[other] = nd
@@ -518,6 +548,8 @@ class HumanAwarePlanner:
         path = self.geometry.path(here, track.goal) if track.goal else None
         if path is None:
             self._release_robots(track)
+            if self._step_back(track):
+                return
             self._instruct(
                 track,
                 pb.INSTRUCTION_KIND_WAIT,
@@ -543,6 +575,8 @@ class HumanAwarePlanner:
             )
             return
         self._release_robots(track)
+        if self._step_back(track):
+            return
         self._instruct(
             track,
             pb.INSTRUCTION_KIND_WAIT,
@@ -550,6 +584,44 @@ class HumanAwarePlanner:
             f"evasion failed for {', '.join(reply.failed)}",
         )
         track.phase, track.retry_at_ms = "waiting", self.now_ms + self._backoff(track)
+
+    def _step_back(self, track: HumanTrack) -> bool:
+        """Break a standoff: robots that the worker's own presence holds in their safety stop
+        cannot make way, so a worker told to wait for them would wait for ever (found in the
+        hour-long soak: a worker waited 48 minutes beside a stopped robot). Walk the worker
+        to the nearest walkway node clear of safety region 2 of those robots, their windows
+        sent as usual; from there the task is planned again (the worker stands without a
+        plan, see :meth:`_progress`) while the released robots drive on. False when no robot
+        is held by the worker or there is nowhere to step back to."""
+        safety = self.layout.safety
+        reach = safety.region1 + SAFETY_RELEASE_MARGIN_M
+        holding = sorted(
+            r.id
+            for r in self.robots.values()
+            if r.motion == pb.MOTION_STATE_SAFETY_STOP
+            and math.hypot(r.pose.x - track.x, r.pose.y - track.y) < reach
+        )
+        if not holding:
+            return False
+        points = [(self.robots[r].pose.x, self.robots[r].pose.y) for r in holding]
+        crowded = self.geometry.human_nodes_near(points, safety.region2) | {self._here(track)}
+        path = self.geometry.path_out_of(self._here(track), crowded)
+        if path is None:
+            return False
+        windows = self._windows(track, path)
+        request = pb.HumanWindows(human_id=track.id, windows=windows)
+        if self._call(pb.FleetRequest(human_windows=request)) is None:
+            self._cannot_plan(track, pb.REPLAN_CAUSE_FAILED_RETRY)
+            return True
+        failures = track.failures
+        self._follow(
+            track,
+            path,
+            pb.REPLAN_CAUSE_FAILED_RETRY,
+            f"step back: {', '.join(holding)} cannot move while you are this close",
+        )
+        track.failures = failures + 1  # still a failed attempt at the task: backs off further
+        return True
 
     def _evade_for_segment(
         self, track: HumanTrack, start: str, goal: str, allowed: set[str], cause: int

@@ -273,6 +273,37 @@ def test_an_evasion_that_fails_for_a_robot_makes_the_worker_wait():
     assert kinds[-1] == "replan", "the interrupted robots are released"
 
 
+def test_a_worker_holding_a_robot_in_its_safety_stop_steps_back_instead_of_waiting():
+    # Found in the soak: the robot cannot move while the worker is this close, and the worker
+    # was told to wait for it: both waited for 48 minutes.
+    fleet = ScriptedFleet(evade_ok=False)
+    layout = corridor()
+    hap = HumanAwarePlanner(layout, fleet, HapConfig(mode="phir"))
+    humans = pb.HumanStates(sim_ms=0)
+    worker = humans.humans.add(id="w1", activity=pb.HUMAN_ACTIVITY_WAITING)
+    worker.pose.x, worker.pose.y = 4.2, 4.0  # at h4
+    robots = pb.RobotStates(sim_ms=0)
+    robot = robots.robots.add(id="r1", speed=0.0, motion=pb.MOTION_STATE_SAFETY_STOP)
+    robot.pose.x, robot.pose.y = 5.0, 4.0  # 0.8 m away: inside region 1
+    hap.observe(humans, robots)
+    hap.assign(pb.HumanAssignment(id="a1", human_id="w1", target="h9"))
+    instructions = [i for t in range(0, 400, 100) for i in hap.step(t).instructions]
+    assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_FOLLOW]
+    step_back = instructions[0]
+    assert "step back: r1" in step_back.reason
+    assert list(step_back.plan.nodes) == ["h4", "h3"], "the nearest node clear of region 2"
+    assert any(r.WhichOneof("kind") == "human_windows" for r in fleet.requests)
+    track = hap.humans["w1"]
+    assert track.phase == "following" and track.failures == 1
+    # Once there (standing without a plan), the task is planned again; the robot is no
+    # longer held by the worker, so now waiting for it to move on is right.
+    worker.pose.x, worker.pose.y = 3.0, 4.0
+    hap.observe(humans, robots)
+    later = [i for t in range(400, 800, 100) for i in hap.step(t).instructions]
+    assert [i.kind for i in later] == [pb.INSTRUCTION_KIND_WAIT]
+    assert "evasion failed for r1" in later[0].reason
+
+
 def test_an_assignment_to_a_place_the_layout_lacks_is_ignored_and_counted():
     fleet = ScriptedFleet()
     hap, _instructions = _corridor_worker(fleet, None, target="h9")
