@@ -115,6 +115,7 @@ class RobotView:
     retry_at_ms: int = 0
     last_delay_replan_ms: int = -(10**9)
     safety_stopped: bool = False
+    replan_at_ms: int | None = None  # no plan found while it drove on: try again then
     held: bool = False  # interrupted by a human action: stays until told to replan
     evading: bool = False  # driving to a node out of a human's way
     seen: bool = False
@@ -571,6 +572,9 @@ class FleetManager:
             )
             self._plan_current(view, job, cause)
             return
+        if view.replan_at_ms is not None and self.now_ms >= view.replan_at_ms:
+            self._plan_current(view, job, pb.REPLAN_CAUSE_FAILED_RETRY, "retry")
+            return
         arrived = view.resource == view.goal and view.sim_plan_id == view.plan_id
         if job is not None and job.phase == Phase.FETCH and arrived and view.carried_rack:
             job.phase = Phase.DELIVER
@@ -774,6 +778,7 @@ class FleetManager:
     ) -> None:
         view.plan_id = f"{view.id}-{next(self._plan_ids)}"
         view.reserved = plan
+        view.replan_at_ms = None
         view.goal = plan.request.goal
         view.goal_action = plan.request.goal_action
         self._queue_plan(
@@ -797,7 +802,11 @@ class FleetManager:
             and view.plan_id == view.sim_plan_id
             and (self.table.plans.get(view.id) is view.reserved)
         ):
-            return  # it drives on along its current plan, still reserved; replanned later
+            # It drives on along its current plan, still reserved, and is planned again
+            # later: nothing else would, when the plan that failed was its job's next phase
+            # (a robot with a delivered rack stood at the station for good).
+            view.replan_at_ms = self.now_ms + self.config.retry_ms
+            return
         view.mode = "failed"
         view.evading = False  # retried as a failed robot (an evading one is never retried)
         view.retry_at_ms = self.now_ms + self.config.retry_ms

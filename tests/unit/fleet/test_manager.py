@@ -9,6 +9,7 @@ import pytest
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet.manager import FleetManager
+from services.fleet.planner import NoPlan
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
 from services.sim.world import World
 
@@ -90,6 +91,27 @@ def test_an_order_goes_through_every_status_in_order(layout):
     assert run.world.rack_node["R001"] in {
         n for n, v in layout.nodes.items() if v.kind == "storage"
     }
+
+
+def test_a_robot_whose_return_trip_finds_no_plan_is_planned_again(layout):
+    # Found in the soak: the plan back to storage failed right after the delivery while the
+    # robot still held its (finished) delivery plan; it was left "driving on" at the station
+    # with the rack, and nothing ever planned it again.
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
+    table, failures = run.fleet.table, []
+    submit = table.submit
+
+    def no_plan_back_once(request, **kwargs):
+        job = run.fleet.jobs.get("o1")
+        if job is not None and job.phase.name == "RETURN" and not failures:
+            failures.append(run.world.t_ms)
+            raise NoPlan(request.owner, "blocked for the test")
+        return submit(request, **kwargs)
+
+    table.submit = no_plan_back_once  # type: ignore[method-assign]
+    run.until(150_000)
+    assert failures, "the return trip was refused once"
+    assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE, "planned again, and done"
 
 
 def test_many_orders_many_robots_no_collision(layout):
