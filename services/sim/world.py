@@ -18,6 +18,10 @@ What it judges (the counters of every experiment):
 * **Rack violation**: a plan drove a loaded robot at a node holding a rack. The robot refuses
   (it would hit the rack), reports it and waits.
 
+A robot given a plan it cannot follow (it does not start where the robot is, names unknown
+places, ...) rejects it and stops where it is (fail safe), rather than driving on along its
+old plan: the fleet manager has handed that plan's reservations to the new one.
+
 Robots carry obstacle sensors, as real ones do: a robot does not drive into a node ahead on
 its path where another robot stands or which another robot's lane leads into (it stops and
 reports itself blocked). The sensors watch only the robot's own path, so conflicts through
@@ -140,6 +144,10 @@ class World:
             active = validate_plan(plan, self.graph, robot.resource, robot.heading_to)
         except PlanError as exc:
             self._reject(plan, str(exc))
+            # Fail safe: the fleet manager gave the old plan's reservations to this one, so
+            # driving on along the old plan would drive where nothing is reserved for it.
+            robot.drop_plan()
+            robot.mode = pb.ROBOT_MODE_INTERRUPTED
             return False
         robot.adopt(active)
         robot.mode = pb.ROBOT_MODE_BUSY if plan.job_id else pb.ROBOT_MODE_FREE

@@ -137,7 +137,7 @@ def test_delivery_counts_after_the_picking_time():
         (lambda p: setattr(p.steps[1], "exit_ms", -1), "exits before it enters"),
     ],
 )
-def test_bad_plans_are_rejected_and_the_robot_keeps_its_old_plan(mutate, reason):
+def test_bad_plans_are_rejected_and_the_robot_stops_where_it_is(mutate, reason):
     layout = corridor()
     world = World(layout, scenario())
     good = timed_plan(layout, ["a0", "a1", "a2"], 0, robot_id="r1", plan_id="good")
@@ -148,8 +148,12 @@ def test_bad_plans_are_rejected_and_the_robot_keeps_its_old_plan(mutate, reason)
     events = world.step().events
     rejected = [e.plan_rejected for e in events if e.HasField("plan_rejected")]
     assert len(rejected) == 1 and "bad" in rejected[0].reason and reason in rejected[0].reason
-    assert world.robots["r1"].plan.plan_id == "good"
     assert world.counters.plans_rejected == 1
+    # Not on along the old plan either: the fleet gave its reservations to the rejected one.
+    robot = world.robots["r1"]
+    assert not robot.has_plan and robot.mode == pb.ROBOT_MODE_INTERRUPTED
+    run_until(world, 5000)
+    assert robot.node == "a0" and robot.speed == 0.0
 
 
 def test_unknown_robot_plan_is_rejected():
