@@ -32,12 +32,14 @@ from enum import StrEnum
 from functools import cached_property
 from itertools import pairwise
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-import networkx as nx
 import numpy as np
 
 from services.common.errors import AisleError
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 FORMAT = "aisle-layout/1"
 """The value of the ``format`` field of every layout file this module reads and writes."""
@@ -244,6 +246,8 @@ class Layout:
         Nodes carry ``x``, ``y`` and ``kind``; edges carry ``length`` in metres. The caller owns
         the graph and may modify it.
         """
+        import networkx as nx  # only here: the services never need it, and it is slow to import
+
         graph = nx.Graph()
         graph.add_nodes_from(
             (n.id, {"x": n.x, "y": n.y, "kind": n.kind}) for n in self.nodes.values()
@@ -255,6 +259,8 @@ class Layout:
 
     def human_graph(self) -> nx.Graph:
         """A new networkx graph of the human walkable nodes and edges (``length`` in metres)."""
+        import networkx as nx  # see robot_graph
+
         graph = nx.Graph()
         for node_id in self.human_nodes:
             n = self.nodes[node_id]

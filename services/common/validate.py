@@ -29,6 +29,8 @@ itself, so it never needs the layout or the clock.
 from __future__ import annotations
 
 import math
+import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
@@ -89,6 +91,8 @@ def check_payload_size(size: int) -> None:
 
 def check_message(message: Message) -> None:
     """Raise InvalidMessage if ``message`` holds a value outside the bounds above."""
+    if _fast_ok(message, 0):
+        return
     try:
         _check(message, 0)
     except _Bad as bad:
@@ -230,3 +234,124 @@ def _value(rule: _Rule, value: object, depth: int) -> None:
                 raise _Bad(f"id of {len(text)} characters")
             if not is_chunk(text):
                 raise _Bad(f"invalid id {text!r}: not a key chunk")
+
+
+# The fast path ------------------------------------------------------------------------------
+# Every service checks every state message of every cycle, and the generic walk above (one
+# rule at a time, with its dispatch and error bookkeeping) was a large share of the
+# subscribers' CPU. :func:`_fast_ok` makes the same checks, grouped per message type into
+# tight loops, and only answers "certainly valid": whenever it finds anything it does not
+# accept, :func:`check_message` falls back to the walk above, which alone decides and names
+# the problem. So the outcome and every error message are exactly those of the walk.
+
+_FINITE = sys.float_info.max
+"""``-_FINITE <= x <= _FINITE`` holds exactly for the finite doubles (not for NaN or inf)."""
+_MAX_KNOWN_IDS = 10_000
+_known_ids: set[str] = set()
+"""Ids already found to be valid key chunks (services send the same few ids every cycle);
+bounded, so hostile traffic cannot grow it without limit."""
+
+
+@dataclass(frozen=True, slots=True)
+class _FastPlan:
+    """One message type's checks, by kind of field (see :func:`_make_rule`)."""
+
+    required: tuple[str, ...]
+    floats: tuple[tuple[str, float, float], ...]
+    times: tuple[str, ...]
+    ids: tuple[str, ...]
+    strings: tuple[str, ...]
+    messages: tuple[str, ...]
+    repeated: tuple[_Rule, ...]
+    plan_step: bool
+
+
+_FAST_PLANS: dict[str, _FastPlan | None] = {}
+"""Per message type (full name): its fast plan, or None when it has a map field (rare
+messages, checked by the walk alone)."""
+
+
+def _fast_plan(descriptor: Descriptor) -> _FastPlan | None:
+    name = descriptor.full_name
+    if name in _FAST_PLANS:
+        return _FAST_PLANS[name]
+    rules, required = _plan(descriptor)
+    plan: _FastPlan | None = None
+    if not any(rule.kind == "map" for rule in rules):
+        single = [rule for rule in rules if not rule.repeated]
+        plan = _FastPlan(
+            required=required,
+            floats=tuple(
+                (r.name, max(r.low, -_FINITE), min(r.high, _FINITE))
+                for r in single
+                if r.kind == "float"
+            ),
+            times=tuple(r.name for r in single if r.kind == "time"),
+            ids=tuple(r.name for r in single if r.kind == "id"),
+            strings=tuple(r.name for r in single if r.kind == "string"),
+            messages=tuple(r.name for r in single if r.kind == "message"),
+            repeated=tuple(rule for rule in rules if rule.repeated),
+            plan_step=descriptor.name == "PlanStep",
+        )
+    _FAST_PLANS[name] = plan
+    return plan
+
+
+def _fast_id(text: str) -> bool:
+    if not text or text in _known_ids:
+        return True
+    if len(text) > MAX_ID_CHARS or not is_chunk(text):
+        return False
+    if len(_known_ids) < _MAX_KNOWN_IDS:
+        _known_ids.add(text)
+    return True
+
+
+def _fast_ok(message: Message, depth: int) -> bool:
+    """Whether ``message`` certainly passes :func:`_check` (False: let the walk decide)."""
+    if depth > MAX_DEPTH:
+        return False
+    plan = _fast_plan(message.DESCRIPTOR)
+    if plan is None:
+        return False
+    for name in plan.required:
+        if not getattr(message, name):
+            return False
+    for name, low, high in plan.floats:
+        if not low <= getattr(message, name) <= high:
+            return False
+    for name in plan.times:
+        if not 0 <= getattr(message, name) <= MAX_TIME_MS:
+            return False
+    for name in plan.ids:
+        if not _fast_id(getattr(message, name)):
+            return False
+    for name in plan.strings:
+        if len(getattr(message, name)) > MAX_STRING_CHARS:
+            return False
+    for name in plan.messages:
+        if message.HasField(name) and not _fast_ok(getattr(message, name), depth + 1):
+            return False
+    for rule in plan.repeated:
+        if not _fast_items(rule, getattr(message, rule.name), depth):
+            return False
+    return not (plan.plan_step and message.exit_ms < message.enter_ms)  # type: ignore[attr-defined]
+
+
+def _fast_items(rule: _Rule, items: Sequence[object], depth: int) -> bool:
+    """Whether a repeated field certainly passes the walk's checks of its items."""
+    if len(items) > rule.limit:
+        return False
+    kind = rule.kind
+    if kind == "message":
+        return all(_fast_ok(item, depth + 1) for item in items)  # type: ignore[arg-type]
+    if kind == "float":
+        low, high = max(rule.low, -_FINITE), min(rule.high, _FINITE)
+        return all(low <= item <= high for item in items)  # type: ignore[operator]
+    if kind == "time":
+        return all(0 <= item <= MAX_TIME_MS for item in items)  # type: ignore[operator]
+    if kind == "id":
+        return all(_fast_id(item) for item in items)  # type: ignore[arg-type]
+    if kind == "string":
+        return all(len(item) <= MAX_STRING_CHARS for item in items)  # type: ignore[arg-type]
+    return kind == "count"

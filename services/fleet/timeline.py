@@ -210,8 +210,7 @@ class ResourceTimelines:
         """
         interval = Interval(enter_ms, exit_ms + self.margin_ms, owner)
         self._add(resource, Kind.PHYSICAL, interval)
-        for other in self.conflicts[resource]:
-            self._add(other, Kind.CONFLICTING, interval)
+        self._add_busy(self.conflicts[resource], Kind.CONFLICTING, interval)
 
     def block(self, owner: str, resource: str, start_ms: int, end_ms: int) -> None:
         """Hard-block ``resource`` for ``[start_ms, end_ms)`` (safety regions 1 and 2)."""
@@ -224,17 +223,31 @@ class ResourceTimelines:
     def remove_owner(self, owner: str) -> int:
         """Remove every interval of ``owner`` (all kinds); returns how many were removed."""
         entries = self._entries.pop(owner, [])
-        plain, with_slow = self._plain, self._with_slow
+        plain, with_slow, lines, used, all_busy = (
+            self._plain,
+            self._with_slow,
+            self._lines,
+            self._used,
+            self._busy,
+        )
+        bisect_left = bisect.bisect_left
+        slow = Kind.SLOW
         for resource, code, start, end in entries:
             kind = _KINDS[code]
-            interval = Interval(start, end, owner)
-            line = self._lines[resource, kind]
-            line.remove(interval)
-            if not len(line):
-                self._used[kind].discard(resource)
-            if kind is not Kind.SLOW:
-                busy = self._busy[resource]
-                del busy[bisect.bisect_left(busy, interval)]
+            # A plain tuple sorts and compares like the Interval it stands for, and is cheaper
+            # to build (an owner's removal is a few hundred of these).
+            interval = (start, end, owner)
+            line = lines[resource, kind]
+            items = line._items
+            i = bisect_left(items, interval)
+            if i == len(items) or items[i] != interval:
+                raise KeyError(Interval(start, end, owner))
+            del items[i]
+            if not items:
+                used[kind].discard(resource)
+            if kind is not slow:
+                busy = all_busy[resource]
+                del busy[bisect_left(busy, interval)]
                 plain.pop(resource, None)
             with_slow.pop(resource, None)
         return len(entries)
@@ -275,6 +288,35 @@ class ResourceTimelines:
             bisect.insort(busy, interval)
             self._plain.pop(resource, None)
         self._with_slow.pop(resource, None)
+
+    def _add_busy(self, resources: Iterable[str], kind: Kind, interval: Interval) -> None:
+        """:meth:`_add` of one busy (not slow) ``interval`` to each of ``resources``, in order
+        (the same writes, with the lookups hoisted out of the loop: a reservation writes the
+        conflicting timeline of every resource near the one reserved)."""
+        lines, busy_lists, plain, with_slow = self._lines, self._busy, self._plain, self._with_slow
+        used = self._used[kind]
+        entries = self._entries[interval.owner]
+        code = _CODES[kind]
+        start, end = interval.start, interval.end
+        if end < start:
+            raise ValueError(f"interval ends before it starts: {interval}")
+        length = end - start
+        insort = bisect.insort
+        for resource in resources:
+            line = lines.get((resource, kind))
+            if line is None:
+                line = lines[resource, kind] = Timeline()
+            insort(line._items, interval)
+            if length > line._longest:
+                line._longest = length
+            used.add(resource)
+            entries.append((resource, code, start, end))
+            busy = busy_lists.get(resource)
+            if busy is None:
+                busy = busy_lists[resource] = []
+            insort(busy, interval)
+            plain.pop(resource, None)
+            with_slow.pop(resource, None)
 
     def _invalidate(self, resource: str) -> None:
         self._plain.pop(resource, None)

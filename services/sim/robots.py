@@ -62,6 +62,12 @@ class ActivePlan:
     node_s: list[float]  # arc position of each node along the path
     xy: list[tuple[float, float]]
     hold: list[bool]  # whether the robot must stop at each path node
+    lanes: list[str] = field(init=False)
+    """The lane leaving each path node (``lanes[k]`` joins ``node_ids[k]`` and ``[k + 1]``):
+    :attr:`Robot.resource` is asked for many times a cycle."""
+
+    def __post_init__(self) -> None:
+        self.lanes = [lane_id(a, b) for a, b in itertools.pairwise(self.node_ids)]
 
     def schedule(self, t_ms: float) -> float:
         """s*(t): the furthest arc position the plan allows at time ``t_ms``."""
@@ -195,12 +201,10 @@ class Robot:
     def resource(self) -> str:
         """The resource the robot occupies now: its node, or the lane it is on."""
         plan = self.plan
-        if (
-            plan is not None
-            and self.k + 1 < len(plan.node_ids)
-            and self.s > plan.node_s[self.k] + _EPS
-        ):
-            return lane_id(plan.node_ids[self.k], plan.node_ids[self.k + 1])
+        if plan is not None:
+            k = self.k
+            if k + 1 < len(plan.node_ids) and self.s > plan.node_s[k] + _EPS:
+                return plan.lanes[k]
         return self.node
 
     @property

@@ -95,10 +95,6 @@ def build_world(settings: SimSettings) -> tuple[World, Scenario, Layout]:
     return World(layout, scenario, config), scenario, layout
 
 
-def _rounded(value: float) -> float:
-    return round(value, 3) + 0.0  # + 0.0 turns -0.0 into 0.0
-
-
 class Recorder:
     """Writes a run as JSON lines: a header, one line per cycle, the final counters.
 
@@ -130,6 +126,7 @@ class Recorder:
         """Record the world as it is after a cycle, with that cycle's events (the simulator's
         and other services' replans) and the HIR reports it received."""
         world = self.world
+        # Millimetres; + 0.0 turns -0.0 into 0.0.
         self._write(
             {
                 "kind": "cycle",
@@ -137,9 +134,9 @@ class Recorder:
                 "robots": [
                     [
                         r.id,
-                        _rounded(r.x),
-                        _rounded(r.y),
-                        _rounded(r.heading),
+                        round(r.x, 3) + 0.0,
+                        round(r.y, 3) + 0.0,
+                        round(r.heading, 3) + 0.0,
                         r.motion,
                         r.resource,
                         r.carried_rack,
@@ -150,8 +147,8 @@ class Recorder:
                 "humans": [
                     [
                         h.id,
-                        _rounded(h.x),
-                        _rounded(h.y),
+                        round(h.x, 3) + 0.0,
+                        round(h.y, 3) + 0.0,
                         h.activity,
                         h.deviating,
                         h.deviation_target if h.deviating else "",

@@ -494,12 +494,15 @@ class World:
         # Nodes a robot's sensors see taken: where a robot stands, and both ends of a lane a
         # robot is on (it is close to one of them).
         occupied: dict[str, set[str]] = defaultdict(set)
-        for r in self.robots.values():
-            for node in self._near_nodes(r.resource):
+        robots = list(self.robots.values())
+        # A robot's step changes no other robot, so each one's resource before its own step
+        # is the one it has now.
+        befores = [r.resource for r in robots]
+        for r, before in zip(robots, befores, strict=True):
+            for node in self._near_nodes(before):
                 occupied[node].add(r.id)
         touched: dict[str, set[str]] = {}
-        for robot in self.robots.values():
-            before = robot.resource
+        for robot, before in zip(robots, befores, strict=True):
             for node in self._near_nodes(before):
                 occupied[node].discard(robot.id)
             reached: list[str] = []
@@ -523,8 +526,8 @@ class World:
                     limits.decel,
                     self._blocked_ahead(robot, occupied),
                 )
-            self._at_station(robot, dt)
             after = robot.resource
+            self._at_station(robot, after, dt)
             for node in self._near_nodes(after):
                 occupied[node].add(robot.id)
             touched[robot.id] = {before, after, *reached}
@@ -625,9 +628,9 @@ class World:
         elif robot.delay_ms == 0:
             robot.reported_delay_ms = 0
 
-    def _at_station(self, robot: Robot, dt: int) -> None:
+    def _at_station(self, robot: Robot, resource: str, dt: int) -> None:
         station = self.station_at.get(robot.node)
-        if station is None or not robot.carried_rack or is_lane(robot.resource):
+        if station is None or not robot.carried_rack or is_lane(resource):
             self._picks.pop(robot.id, None)
             return
         if robot.id not in self._picks:
@@ -686,26 +689,33 @@ class World:
 
     def robot_states(self) -> pb.RobotStates:
         """Every robot's state now."""
-        msg = pb.RobotStates(seq=self.tick, sim_ms=self.t_ms)
+        # Built from plain dicts in one constructor call, each robot's resource computed
+        # once: the cheapest way to fill the message (it is built every cycle).
+        tick, t_ms = self.tick, self.t_ms
+        states = []
         for robot in self.robots.values():
-            msg.robots.append(
-                pb.RobotState(
-                    id=robot.id,
-                    pose=pb.Pose2D(x=robot.x, y=robot.y, theta=robot.heading),
-                    speed=robot.speed,
-                    mode=robot.mode,  # type: ignore[arg-type]
-                    motion=robot.motion,  # type: ignore[arg-type]
-                    node=robot.resource,
-                    heading_to=robot.heading_to or "",
-                    carried_rack=robot.carried_rack,
-                    plan_id=robot.plan_id,
-                    plan_step=(robot.plan.node_steps[robot.k] if robot.plan else 0),
-                    delay_ms=robot.delay_ms,
-                    seq=self.tick,
-                    sim_ms=self.t_ms,
-                )
+            plan, halted = robot.plan, robot.halted
+            resource = robot.resource
+            states.append(
+                {
+                    "id": robot.id,
+                    "pose": {"x": robot.x, "y": robot.y, "theta": robot.heading},
+                    "speed": robot.speed,
+                    "mode": robot.mode,
+                    "motion": robot.motion,
+                    "node": resource,
+                    "heading_to": (
+                        plan.node_ids[robot.k + 1] if plan is not None and is_lane(resource) else ""
+                    ),
+                    "carried_rack": robot.carried_rack,
+                    "plan_id": plan.plan_id if plan is not None and not halted else "",
+                    "plan_step": plan.node_steps[robot.k] if plan else 0,
+                    "delay_ms": robot.delay_ms,
+                    "seq": tick,
+                    "sim_ms": t_ms,
+                }
             )
-        return msg
+        return pb.RobotStates(seq=tick, sim_ms=t_ms, robots=states)  # type: ignore[arg-type]
 
     def human_states(self) -> pb.HumanStates:
         """Every worker's state now (never their deviation schedule)."""
