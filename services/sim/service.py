@@ -100,10 +100,6 @@ def build_world(settings: SimSettings) -> tuple[World, Scenario, Layout]:
     return World(layout, scenario, config), scenario, layout
 
 
-def _rounded(value: float) -> float:
-    return round(value, 3) + 0.0  # + 0.0 turns -0.0 into 0.0
-
-
 class Recorder:
     """Writes a run as JSON lines: a header, one line per cycle, the final counters.
 
@@ -142,6 +138,7 @@ class Recorder:
         ``record_plans``) the plans it applied, each as ``[robot, plan, job, [[resource,
         enter_ms, exit_ms, action], ...]]``."""
         world = self.world
+        # Millimetres; + 0.0 turns -0.0 into 0.0.
         self._write(
             {
                 "kind": "cycle",
@@ -149,9 +146,9 @@ class Recorder:
                 "robots": [
                     [
                         r.id,
-                        _rounded(r.x),
-                        _rounded(r.y),
-                        _rounded(r.heading),
+                        round(r.x, 3) + 0.0,
+                        round(r.y, 3) + 0.0,
+                        round(r.heading, 3) + 0.0,
                         r.motion,
                         r.resource,
                         r.carried_rack,
@@ -162,8 +159,8 @@ class Recorder:
                 "humans": [
                     [
                         h.id,
-                        _rounded(h.x),
-                        _rounded(h.y),
+                        round(h.x, 3) + 0.0,
+                        round(h.y, 3) + 0.0,
                         h.activity,
                         h.deviating,
                         h.deviation_target if h.deviating else "",
