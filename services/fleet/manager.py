@@ -554,6 +554,14 @@ class FleetManager:
         job = self.jobs.get(view.job)
         if view.mode == "decommissioned" or view.held:
             return
+        if view.mode in ("failed", "interrupted"):
+            if view.mode == "failed" and self.now_ms < view.retry_at_ms:
+                return
+            cause = (
+                pb.REPLAN_CAUSE_FAILED_RETRY if view.mode == "failed" else (pb.REPLAN_CAUSE_RESTART)
+            )
+            self._plan_current(view, job, cause)
+            return
         if view.evading:
             if view.resource == view.goal and view.sim_plan_id == view.plan_id:
                 view.evading = False
@@ -563,14 +571,6 @@ class FleetManager:
                 # where it is: hold that, move the others, and evade again from there.
                 self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
                 self._evade_again(view, job)
-            return
-        if view.mode in ("failed", "interrupted"):
-            if view.mode == "failed" and self.now_ms < view.retry_at_ms:
-                return
-            cause = (
-                pb.REPLAN_CAUSE_FAILED_RETRY if view.mode == "failed" else (pb.REPLAN_CAUSE_RESTART)
-            )
-            self._plan_current(view, job, cause)
             return
         if view.replan_at_ms is not None and self.now_ms >= view.replan_at_ms:
             self._plan_current(view, job, pb.REPLAN_CAUSE_FAILED_RETRY, "retry")
@@ -821,6 +821,7 @@ class FleetManager:
 
     def _interrupt(self, view: RobotView) -> None:
         view.mode = "interrupted"
+        view.evading = False  # planned again as an interrupted robot (see _progress)
         view.plan_id = ""
         self._park(view)
 

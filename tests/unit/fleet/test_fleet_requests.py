@@ -173,6 +173,24 @@ def test_a_robot_that_loses_its_fresh_evasion_plan_is_stopped_not_left_driving_i
     assert fleet.table.plans["r1"].steps[0].resource == "a5"
 
 
+def test_an_evading_robot_whose_plan_is_rejected_is_planned_again():
+    # Found in the soak: the simulator refused a stale evasion plan and stopped the robot;
+    # the fleet marked it interrupted but, still "evading", it was never replanned (208 s).
+    _layout, world, fleet = setup({"r1": "a5"})
+    cycle(world, fleet, 1)
+    aisle = ["a4", "a5", "a6", lane_id("a4", "a5"), lane_id("a5", "a6")]
+    assert evade_r1(fleet, world, aisle).ok
+    plan_id = fleet.robots["r1"].plan_id
+    fleet.flush()  # never applied: the simulator rejects it
+    rejected = pb.Event(plan_rejected=pb.PlanRejected(plan_id=plan_id, robot_id="r1"))
+    fleet.observe(world.robot_states(), [rejected])
+    assert fleet.robots["r1"].mode == "interrupted" and not fleet.robots["r1"].evading
+    out = fleet.step(world.t_ms + 100)
+    replans = [e.replan for e in out.events if e.WhichOneof("kind") == "replan"]
+    assert [(r.robot_id, r.cause) for r in replans] == [("r1", pb.REPLAN_CAUSE_RESTART)]
+    assert [p.robot_id for p in out.plans] == ["r1"]
+
+
 def test_one_outbox_holds_only_the_latest_instruction_per_robot():
     _layout, world, fleet = setup({"r1": "a5"})
     cycle(world, fleet, 1)
