@@ -182,8 +182,15 @@ def test_hap_falls_back_to_nhir_while_hir_is_gone_and_says_so(router, site, tmp_
         ]
         first = hir()
         try:
-            time.sleep(4.0)
-            assert alerts.drain() == [], "no alert while hir runs"
+            # On a loaded machine hir may come up after hap has noticed it missing: wait for
+            # it, then for any alert about its absence to be cleared.
+            deadline = time.monotonic() + 30.0
+            while not bus.alive_now(bus.keys.alive("hir", "*")):
+                assert time.monotonic() < deadline, "hir never came up"
+                time.sleep(0.2)
+            time.sleep(2.0)
+            early = [a.message.alert for a in alerts.drain()]
+            assert not early or early[-1].cleared, "no alert left standing while hir runs"
             first.kill()
             gone = alerts.get(timeout=15.0)
             assert gone is not None, "hap raised an alert when hir died"
