@@ -44,7 +44,7 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -217,39 +217,30 @@ class HumanGeometry:
     ) -> list[str] | None:
         """Shortest walking path avoiding ``forbidden`` (and staying in ``allowed`` if given);
         the start is always allowed (the worker stands there)."""
-        dist = {start: 0.0}
-        previous: dict[str, str] = {}
-        heap = [(0.0, start)]
-        while heap:
-            d, node = heapq.heappop(heap)
-            if node == goal:
-                path = [goal]
-                while path[-1] != start:
-                    path.append(previous[path[-1]])
-                return path[::-1]
-            if d > dist[node]:
-                continue
-            for other, length in self.adjacency[node]:
-                if other in forbidden or (allowed is not None and other not in allowed):
-                    continue
-                nd = d + length
-                if nd < dist.get(other, math.inf):
-                    dist[other] = nd
-                    previous[other] = node
-                    heapq.heappush(heap, (nd, other))
-        return None
+
+        def usable(node: str) -> bool:
+            return node not in forbidden and (allowed is None or node in allowed)
+
+        return self._shortest(start, lambda node: node == goal, usable)
 
     def path_out_of(self, start: str, crowded: set[str]) -> list[str] | None:
         """The shortest walking path from ``start`` to the nearest node not in ``crowded``
         (None when every reachable node is crowded or the start itself is not)."""
         if start not in crowded:
             return None
+        return self._shortest(start, lambda node: node not in crowded, lambda _node: True)
+
+    def _shortest(
+        self, start: str, done: Callable[[str], bool], usable: Callable[[str], bool]
+    ) -> list[str] | None:
+        """Dijkstra on the walkway from ``start`` to the first node that is ``done``, through
+        ``usable`` nodes only."""
         dist = {start: 0.0}
         previous: dict[str, str] = {}
         heap = [(0.0, start)]
         while heap:
             d, node = heapq.heappop(heap)
-            if node not in crowded:
+            if done(node):
                 path = [node]
                 while path[-1] != start:
                     path.append(previous[path[-1]])
@@ -257,6 +248,8 @@ class HumanGeometry:
             if d > dist[node]:
                 continue
             for other, length in self.adjacency[node]:
+                if not usable(other):
+                    continue
                 nd = d + length
                 if nd < dist.get(other, math.inf):
                     dist[other] = nd

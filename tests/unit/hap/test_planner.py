@@ -236,17 +236,26 @@ class ScriptedFleet:
         return pb.FleetReply(request_id=request.request_id, ok=True, robot_ids=stopped)
 
 
+def _states(
+    worker_at: tuple[float, float],
+    robot_at: tuple[float, float] | None,
+    motion: int = pb.MOTION_STATE_UNSPECIFIED,
+) -> tuple[pb.HumanStates, pb.RobotStates]:
+    """Worker w1 waiting at ``worker_at``; robot r1 standing at ``robot_at`` (if any)."""
+    humans = pb.HumanStates(sim_ms=0)
+    worker = humans.humans.add(id="w1", activity=pb.HUMAN_ACTIVITY_WAITING)
+    worker.pose.x, worker.pose.y = worker_at
+    robots = pb.RobotStates(sim_ms=0)
+    if robot_at is not None:
+        robot = robots.robots.add(id="r1", speed=0.0, motion=motion)  # type: ignore[arg-type]
+        robot.pose.x, robot.pose.y = robot_at
+    return humans, robots
+
+
 def _corridor_worker(fleet: ScriptedFleet, robot_at: tuple[float, float] | None, target: str):
     layout = corridor()
     hap = HumanAwarePlanner(layout, fleet, HapConfig(mode="phir"))
-    humans = pb.HumanStates(sim_ms=0)
-    worker = humans.humans.add(id="w1", activity=pb.HUMAN_ACTIVITY_WAITING)
-    worker.pose.x, worker.pose.y = 0.0, 4.0  # at h0
-    robots = pb.RobotStates(sim_ms=0)
-    if robot_at is not None:
-        robot = robots.robots.add(id="r1", speed=0.0)
-        robot.pose.x, robot.pose.y = robot_at
-    hap.observe(humans, robots)
+    hap.observe(*_states((0.0, 4.0), robot_at))  # the worker at h0
     hap.assign(pb.HumanAssignment(id="a1", human_id="w1", target=target))
     outputs = [hap.step(t) for t in range(0, 400, 100)]
     return hap, [i for o in outputs for i in o.instructions]
@@ -277,15 +286,9 @@ def test_a_worker_holding_a_robot_in_its_safety_stop_steps_back_instead_of_waiti
     # Found in the soak: the robot cannot move while the worker is this close, and the worker
     # was told to wait for it: both waited for 48 minutes.
     fleet = ScriptedFleet(evade_ok=False)
-    layout = corridor()
-    hap = HumanAwarePlanner(layout, fleet, HapConfig(mode="phir"))
-    humans = pb.HumanStates(sim_ms=0)
-    worker = humans.humans.add(id="w1", activity=pb.HUMAN_ACTIVITY_WAITING)
-    worker.pose.x, worker.pose.y = 4.2, 4.0  # at h4
-    robots = pb.RobotStates(sim_ms=0)
-    robot = robots.robots.add(id="r1", speed=0.0, motion=pb.MOTION_STATE_SAFETY_STOP)
-    robot.pose.x, robot.pose.y = 5.0, 4.0  # 0.8 m away: inside region 1
-    hap.observe(humans, robots)
+    hap = HumanAwarePlanner(corridor(), fleet, HapConfig(mode="phir"))
+    stop = pb.MOTION_STATE_SAFETY_STOP
+    hap.observe(*_states((4.2, 4.0), (5.0, 4.0), stop))  # at h4, 0.8 m: inside region 1
     hap.assign(pb.HumanAssignment(id="a1", human_id="w1", target="h9"))
     instructions = [i for t in range(0, 400, 100) for i in hap.step(t).instructions]
     assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_FOLLOW]
@@ -297,8 +300,7 @@ def test_a_worker_holding_a_robot_in_its_safety_stop_steps_back_instead_of_waiti
     assert track.phase == "following" and track.failures == 1
     # Once there (standing without a plan), the task is planned again; the robot is no
     # longer held by the worker, so now waiting for it to move on is right.
-    worker.pose.x, worker.pose.y = 3.0, 4.0
-    hap.observe(humans, robots)
+    hap.observe(*_states((3.0, 4.0), (5.0, 4.0), stop))
     later = [i for t in range(400, 800, 100) for i in hap.step(t).instructions]
     assert [i.kind for i in later] == [pb.INSTRUCTION_KIND_WAIT]
     assert "evasion failed for r1" in later[0].reason
