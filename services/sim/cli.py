@@ -26,6 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--period-ms", type=int, help="cycle length (default 100 = 10 Hz)")
     parser.add_argument("--record", help="write every cycle to this JSONL file")
     parser.add_argument(
+        "--record-plans",
+        action="store_true",
+        default=None,
+        help="also record every plan applied (large; to find out why robots met)",
+    )
+    parser.add_argument(
         "--human-plans", choices=["self", "hap"], help="who plans the workers (default self)"
     )
     parser.add_argument(
