@@ -116,6 +116,7 @@ class HumanTrack:
     hir_retries: int = 0  # reactions retried for the same deviation while the worker stood
     followed_at_ms: int = -(10**9)  # when the worker was last given a plan
     failures: int = 0  # planning attempts failed in a row (see HumanAwarePlanner._backoff)
+    stepping_back: bool = False  # following a step back (see HumanAwarePlanner._step_back)
 
 
 @dataclass
@@ -458,6 +459,16 @@ class HumanAwarePlanner:
                 track.assignment = None  # done: the next assignment comes from the simulator
             elif (
                 track.activity == pb.HUMAN_ACTIVITY_WAITING
+                and track.stepping_back
+                and self.now_ms - track.followed_at_ms > 2 * config.period_ms
+            ):
+                # Stepped back: wait there (backing off) while the released robot leaves,
+                # rather than walking straight back towards it.
+                track.stepping_back, track.plan_nodes = False, []
+                track.phase, track.retry_at_ms = "waiting", self.now_ms + self._backoff(track)
+                return
+            elif (
+                track.activity == pb.HUMAN_ACTIVITY_WAITING
                 and track.assignment is not None
                 and self.now_ms - track.followed_at_ms > 2 * config.period_ms
             ):
@@ -583,9 +594,13 @@ class HumanAwarePlanner:
         cannot make way, so a worker told to wait for them would wait for ever (found in the
         hour-long soak: a worker waited 48 minutes beside a stopped robot). Walk the worker
         to the nearest walkway node clear of safety region 2 of those robots, their windows
-        sent as usual; from there the task is planned again (the worker stands without a
-        plan, see :meth:`_progress`) while the released robots drive on. False when no robot
-        is held by the worker or there is nowhere to step back to."""
+        sent as usual; there the worker waits (backing off, see :meth:`_progress`) while the
+        released robots drive on, then the task is planned again. Only after a first failed
+        attempt (a standoff often resolves itself: the worker sways out of region 1 and the
+        robot leaves), since stepping back and returning past the robot adds approaches.
+        False when no robot is held by the worker or there is nowhere to step back to."""
+        if track.failures < 1:
+            return False  # a first failure: wait once, the standoff may resolve itself
         safety = self.layout.safety
         reach = safety.region1 + SAFETY_RELEASE_MARGIN_M
         holding = sorted(
@@ -613,7 +628,8 @@ class HumanAwarePlanner:
             pb.REPLAN_CAUSE_FAILED_RETRY,
             f"step back: {', '.join(holding)} cannot move while you are this close",
         )
-        track.failures = failures + 1  # still a failed attempt at the task: backs off further
+        track.failures = failures  # still failing at the task: the back-off keeps growing
+        track.stepping_back = True
         return True
 
     def _evade_for_segment(
@@ -675,6 +691,7 @@ class HumanAwarePlanner:
             # A worker who ignores the plan (deviating elsewhere) must not stay frozen.
             self._instruct(track, pb.INSTRUCTION_KIND_RESUME, cause, "go on")
         track.stopped_by_hir, track.hir_retries, track.failures = False, 0, 0
+        track.stepping_back = False
         track.followed_at_ms = self.now_ms
         self._instruct(
             track,

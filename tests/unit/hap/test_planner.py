@@ -284,24 +284,33 @@ def test_an_evasion_that_fails_for_a_robot_makes_the_worker_wait():
 
 def test_a_worker_holding_a_robot_in_its_safety_stop_steps_back_instead_of_waiting():
     # Found in the soak: the robot cannot move while the worker is this close, and the worker
-    # was told to wait for it: both waited for 48 minutes.
+    # was told to wait for it, again and again: both waited for 48 minutes.
     fleet = ScriptedFleet(evade_ok=False)
     hap = HumanAwarePlanner(corridor(), fleet, HapConfig(mode="phir"))
     stop = pb.MOTION_STATE_SAFETY_STOP
     hap.observe(*_states((4.2, 4.0), (5.0, 4.0), stop))  # at h4, 0.8 m: inside region 1
     hap.assign(pb.HumanAssignment(id="a1", human_id="w1", target="h9"))
-    instructions = [i for t in range(0, 400, 100) for i in hap.step(t).instructions]
-    assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_FOLLOW]
-    step_back = instructions[0]
+    track = hap.humans["w1"]
+
+    def steps(start: int, end: int) -> list[pb.HumanInstruction]:
+        return [i for t in range(start, end, 100) for i in hap.step(t).instructions]
+
+    first = steps(0, 400)
+    assert [i.kind for i in first] == [pb.INSTRUCTION_KIND_WAIT], "a first failure: wait once"
+    assert track.phase == "waiting"
+    again = steps(400, track.retry_at_ms + 400)
+    assert [i.kind for i in again] == [pb.INSTRUCTION_KIND_FOLLOW]
+    step_back = again[0]
     assert "step back: r1" in step_back.reason
     assert list(step_back.plan.nodes) == ["h4", "h3"], "the nearest node clear of region 2"
     assert any(r.WhichOneof("kind") == "human_windows" for r in fleet.requests)
-    track = hap.humans["w1"]
     assert track.phase == "following" and track.failures == 1
-    # Once there (standing without a plan), the task is planned again; the robot is no
-    # longer held by the worker, so now waiting for it to move on is right.
+    # There, the worker waits (backing off) for the released robot to leave, then the task
+    # is planned again; the robot no longer held, waiting for it is right.
     hap.observe(*_states((3.0, 4.0), (5.0, 4.0), stop))
-    later = [i for t in range(400, 800, 100) for i in hap.step(t).instructions]
+    now = hap.now_ms
+    assert steps(now + 100, now + 400) == [] and track.phase == "waiting"
+    later = steps(now + 400, track.retry_at_ms + 400)
     assert [i.kind for i in later] == [pb.INSTRUCTION_KIND_WAIT]
     assert "evasion failed for r1" in later[0].reason
 
