@@ -171,9 +171,13 @@ class LockstepParticipant:
         return tick, queued[last + 1 :]
 
     def ack(self, tick: pb.ClockTick) -> None:
-        """Acknowledge ``tick``: everything this participant decided for it is published."""
+        """Acknowledge ``tick``: everything this participant decided for it is published.
+
+        A real-time tick waits for nobody, so it is not acknowledged on the bus.
+        """
         self._acked = max(self._acked, tick.tick)
-        self._send_ack(tick.tick)
+        if tick.lockstep:
+            self._send_ack(tick.tick)
 
     def _send_ack(self, tick: int) -> None:
         keys = self.bus.keys

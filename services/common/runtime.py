@@ -13,7 +13,11 @@ it is undone in reverse order.
 
 With ``AISLE_PROFILE_DIR`` set in the environment, the service's main thread runs under
 :mod:`cProfile` and writes ``<dir>/<service>-<pid>.prof`` when it stops (read it with
-``python -m pstats``): how the experiment's per-tick costs were found.
+``python -m pstats``): how the experiment's per-tick costs were found. With
+``AISLE_TRACEMALLOC_DIR`` set, :mod:`tracemalloc` traces the service's allocations and a
+snapshot ``<dir>/<service>-<pid>-<n>.snap`` is written every ``AISLE_TRACEMALLOC_EVERY_S``
+wall seconds (default 60) and when it stops: compare two with
+``tracemalloc.Snapshot.load(...).compare_to(...)`` to find what grows in a soak.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import os
 import signal
 import threading
 import time
+import tracemalloc
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -38,6 +43,31 @@ from services.common.settings import ServiceSettings
 
 def _raise_system_exit(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
+
+
+def _start_tracemalloc(name: str, stopping: threading.Event) -> threading.Thread | None:
+    """With ``AISLE_TRACEMALLOC_DIR`` set: trace allocations and write snapshots there,
+    every ``AISLE_TRACEMALLOC_EVERY_S`` seconds and once more when ``stopping`` is set."""
+    folder = os.environ.get("AISLE_TRACEMALLOC_DIR")
+    if not folder:
+        return None
+    every_s = float(os.environ.get("AISLE_TRACEMALLOC_EVERY_S", "60"))
+    os.makedirs(folder, exist_ok=True)
+    tracemalloc.start(8)
+
+    def write_snapshots() -> None:
+        count = 0
+        while True:
+            done = stopping.wait(every_s)
+            path = os.path.join(folder, f"{name}-{os.getpid()}-{count:03d}.snap")
+            tracemalloc.take_snapshot().dump(path)
+            count += 1
+            if done:
+                return
+
+    thread = threading.Thread(target=write_snapshots, name="tracemalloc", daemon=True)
+    thread.start()
+    return thread
 
 
 def install_signal_handlers() -> None:
@@ -113,6 +143,7 @@ def service_context(name: str, settings: ServiceSettings) -> Iterator[ServiceCon
         beacon = threading.Thread(target=_beacon, args=(ctx,), name="health", daemon=True)
         beacon.start()
         log.info("ready")
+        snapshots = _start_tracemalloc(name, ctx.stopping)
         profile_dir = os.environ.get("AISLE_PROFILE_DIR")
         profiler = cProfile.Profile() if profile_dir else None
         try:
@@ -130,6 +161,8 @@ def service_context(name: str, settings: ServiceSettings) -> Iterator[ServiceCon
                 profiler.dump_stats(os.path.join(profile_dir, f"{name}-{os.getpid()}.prof"))
             ctx.stopping.set()
             beacon.join(timeout=2.0)
+            if snapshots is not None:
+                snapshots.join(timeout=5.0)
     finally:
         session.close()
         log.info("stopped")

@@ -39,7 +39,7 @@ import heapq
 import itertools
 import math
 import time
-from collections import defaultdict
+from collections import OrderedDict, defaultdict
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -60,7 +60,7 @@ _EPS = 1e-9
 _MAX_LEVELS = 8
 _DEADLINE_CHECK_EVERY = 256
 _ACTIONS = (pb.STEP_ACTION_HOLD, pb.STEP_ACTION_LIFT, pb.STEP_ACTION_SET_DOWN)
-_FREE_CACHE_SIZE = 4096
+_FREE_CACHE_SIZE = 1024  # least recently used first out; each entry holds an ``avoid`` set
 _STOP_CACHE_SIZE = 65536
 _VIRTUAL = FOREVER + 1  # window key of the virtual origin of a plan starting mid-lane
 _RETIME_SLACK_MS = 3000  # a timed route this much later than its route search predicted: try more
@@ -1096,7 +1096,7 @@ class ReservationTable:
         self.timelines = ResourceTimelines(graph.conflicts, self.config.margin_ms)
         self.plans: dict[str, Plan] = {}
         self._action_ms = math.ceil(graph.layout.robot.lift_time_s * 1000)
-        self._free: dict[tuple[object, ...], tuple[int, Timed, Query]] = {}
+        self._free: OrderedDict[tuple[object, ...], tuple[int, Timed, Query]] = OrderedDict()
 
     # planning ------------------------------------------------------------------------------
     def plan(self, request: PlanRequest) -> Plan:
@@ -1121,12 +1121,14 @@ class ReservationTable:
         key = (query.start, query.heading_to, query.goal, query.ready_ms - query.start_ms)
         key += (query.goal_dwell_ms, query.avoid)
         found = self._free.get(key)
-        if found is None:
-            free_query = dataclasses.replace(query, start_ms=0, ready_ms=key[3], deadline=None)
-            timed = timed_route(self.model, _NO_RESERVATIONS, free_query, self.config.route_speeds)
-            if len(self._free) >= _FREE_CACHE_SIZE:
-                self._free.clear()
-            found = self._free[key] = (timed.arrival_ms, timed, free_query)
+        if found is not None:
+            self._free.move_to_end(key)
+            return found
+        free_query = dataclasses.replace(query, start_ms=0, ready_ms=key[3], deadline=None)
+        timed = timed_route(self.model, _NO_RESERVATIONS, free_query, self.config.route_speeds)
+        if len(self._free) >= _FREE_CACHE_SIZE:
+            self._free.popitem(last=False)
+        found = self._free[key] = (timed.arrival_ms, timed, free_query)
         return found
 
     def windows(self, request: PlanRequest) -> WindowSource:

@@ -449,8 +449,8 @@ class SimLoop:
         """Acknowledgements to the ack book, everything else to the pending inputs."""
         for item in items:
             if isinstance(item.message, pb.TickAck):
-                if item.message.tick == _MEMBERSHIP_CHANGED:
-                    continue
+                if item.message.tick == _MEMBERSHIP_CHANGED or not self.lockstep:
+                    continue  # a real-time clock waits for nobody: kept, they would pile up
                 if item.message.tick > self.world.tick:
                     # Nobody can acknowledge a tick not yet sent: kept, it would stay forever.
                     self.ctx.bus.stats.reject("future_ack")

@@ -51,3 +51,25 @@ def test_lockstep_ticks_are_never_skipped() -> None:
     assert [i.message.sim_ms for i in first[1]] == [100]
     assert [i.message.sim_ms for i in second[1]] == [200]
     assert participant.skipped == 0
+
+
+class _Publishes:
+    """A stand-in bus that keeps what is published."""
+
+    def __init__(self) -> None:
+        from services.common.keys import Keys
+
+        self.keys = Keys("test")
+        self.published: list[tuple[str, object]] = []
+
+    def publish(self, key: str, message: object, _qos: object) -> None:
+        self.published.append((key, message))
+
+
+def test_only_lockstep_ticks_are_acknowledged_on_the_bus() -> None:
+    bus = _Publishes()
+    participant = LockstepParticipant(bus=bus, name="test")  # type: ignore[arg-type]
+    participant.ack(pb.ClockTick(tick=1, sim_ms=100, lockstep=False))
+    assert bus.published == [], "a real-time tick waits for nobody: no acknowledgement"
+    participant.ack(pb.ClockTick(tick=2, sim_ms=200, lockstep=True))
+    assert [m.tick for _k, m in bus.published] == [2]  # type: ignore[attr-defined]

@@ -879,3 +879,19 @@ def test_a_robot_stopped_mid_lane_is_replanned_from_the_lane():
     while world.t_ms < again.arrival_ms + 1000:
         world.step()
     assert robot.resource == "a7"
+
+
+def test_the_free_timing_cache_is_bounded_and_keeps_the_recent_requests(monkeypatch):
+    import services.fleet.planner as planner_module
+
+    monkeypatch.setattr(planner_module, "_FREE_CACHE_SIZE", 3)
+    table = corridor_table()
+    requests = [PlanRequest("r1", "a0", goal, 1000) for goal in ("a1", "a2", "a3", "a4")]
+    first = table.plan(requests[0]).free_optimum_ms
+    for request in requests[1:3]:
+        table.plan(request)
+    table.plan(requests[0])  # used again: now the most recent
+    table.plan(requests[3])  # one too many: the least recently used (a2) goes
+    goals = [key[2] for key in table._free]
+    assert goals == ["a3", "a1", "a4"]
+    assert table.plan(requests[0]).free_optimum_ms == first

@@ -45,3 +45,21 @@ def test_the_record_holds_applied_plans_only_when_asked(tmp_path):
     rows = [json.loads(line) for line in path.read_text().splitlines()]
     assert rows[1]["plans"] == [["r1", "r1-1", "o1", [["a5", 0, 100, pb.STEP_ACTION_HOLD]]]]
     assert "plans" not in rows[2]
+
+
+def test_a_real_time_simulator_keeps_no_acknowledgements():
+    """Nobody waits for them in real time: kept, they piled up for hours in the soak."""
+    from types import SimpleNamespace
+
+    from services.sim.service import SimLoop
+
+    loop = SimLoop.__new__(SimLoop)  # only the ack book is exercised
+    loop.world = SimpleNamespace(tick=5)
+    loop.acks, loop.pending = {}, []
+    ack = Received(KEYS.clock_ack("fleet"), pb.TickAck(tick=4, participant="fleet"))
+    loop.lockstep = False
+    loop._sort_in([ack])
+    assert loop.acks == {} and loop.pending == []
+    loop.lockstep = True
+    loop._sort_in([ack])
+    assert loop.acks == {4: {"fleet"}}
