@@ -58,6 +58,8 @@ from services.fleet.planner import (
 log = logging.getLogger("aisle.fleet")
 
 LATENCIES_KEPT = 10_000  # plan latencies kept for inspection (memory stays bounded)
+FINISHED_KEPT = 20_000  # finished orders remembered (their last status only), the oldest
+# forgotten first: enough to answer a re-sent order with its status rather than run it again
 PRUNE_KEEP_MS = 10_000  # reservations that ended this long ago are forgotten ...
 PRUNE_EVERY_MS = 1_000  # ... this often: pruning walks every timeline, and an interval that
 # ended in the past cannot conflict with a plan starting now, so doing it each 100 ms cycle
@@ -148,7 +150,9 @@ class FleetManager:
         )
         self.table = ReservationTable(self.graph, planner, model=self.model)
         self.robots: dict[str, RobotView] = {}
-        self.jobs: dict[str, Job] = {}
+        self.jobs: dict[str, Job] = {}  # every order known: the active and the finished kept
+        self._active: dict[str, Job] = {}  # open, or finished but still held by a robot
+        self._finished: deque[str] = deque()  # retired orders, oldest first
         self.queue: list[str] = []  # order ids waiting for a robot, in arrival order
         self.rack_at: dict[str, str] = {r.node: r.id for r in layout.racks.values()}
         self.rack_node: dict[str, str] = {r.id: r.node for r in layout.racks.values()}
@@ -192,7 +196,7 @@ class FleetManager:
                     phase=Phase.RETURN,
                     synthetic=True,
                 )
-                self.jobs[job.id] = job
+                self.jobs[job.id] = self._active[job.id] = job
                 self.busy_racks.add(job.rack)
                 view.job, view.mode = job.id, "interrupted"
             elif view.resource not in self.layout.chargers:
@@ -254,7 +258,7 @@ class FleetManager:
         job = Job(order=pb.Order())
         job.order.CopyFrom(order)
         job.station = order.station
-        self.jobs[order.id] = job
+        self.jobs[order.id] = self._active[order.id] = job
         problem = ""
         if bool(order.rack) == bool(order.sku):
             problem = "give exactly one of rack or sku"
@@ -509,12 +513,30 @@ class FleetManager:
         if now_ms - self._pruned_ms >= PRUNE_EVERY_MS or now_ms < self._pruned_ms:
             self._pruned_ms = now_ms
             self.table.prune(now_ms - PRUNE_KEEP_MS)
+            self._retire_finished()
         for view in self._robots():
             self._progress(view)
         self._assign()
         for view in self._robots():
             self._keep_reserved(view)
         return self.flush()
+
+    def _retire_finished(self) -> None:
+        """Finished jobs no robot holds any more leave the active set, keeping their last
+        status only; beyond :data:`FINISHED_KEPT` the oldest are forgotten. Scans of the
+        open orders then stay as long as the work in progress, not the whole history."""
+        held = {view.job for view in self.robots.values() if view.job}
+        for job_id, job in list(self._active.items()):
+            if job.open or job_id in held:
+                continue
+            del self._active[job_id]
+            del job.log[:-1]
+            if job.synthetic:  # a recovery job: nobody will ask for it
+                del self.jobs[job_id]
+                continue
+            self._finished.append(job_id)
+        while len(self._finished) > FINISHED_KEPT:
+            self.jobs.pop(self._finished.popleft(), None)
 
     def flush(self) -> Outbox:
         """What was produced since the last flush (by :meth:`step` or :meth:`handle`).
@@ -967,7 +989,7 @@ class FleetManager:
 
     def _least_loaded_station(self) -> str:
         load = {s: 0 for s in self.layout.stations}
-        for job in self.jobs.values():
+        for job in self._active.values():
             if job.open and job.station and job.phase in (Phase.FETCH, Phase.DELIVER):
                 load[job.station] += 1
         return min(sorted(load), key=lambda s: load[s])
@@ -1013,4 +1035,4 @@ class FleetManager:
 
     def open_orders(self) -> list[Job]:
         """Every order not finished yet."""
-        return [j for j in self.jobs.values() if j.open and not j.synthetic]
+        return [j for j in self._active.values() if j.open and not j.synthetic]

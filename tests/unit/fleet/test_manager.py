@@ -242,3 +242,21 @@ def test_states_of_phantom_robots_and_unknown_places_are_ignored_and_counted(lay
     run.until(150_000)
     assert S.ORDER_STATUS_CODE_DONE in run.codes("o1")
     assert "phantom" not in {s.robot_id for s in run.statuses["o1"]}
+
+
+def test_finished_orders_are_retired_and_the_oldest_forgotten(layout, monkeypatch):
+    import services.fleet.manager as manager_module
+
+    monkeypatch.setattr(manager_module, "FINISHED_KEPT", 2)
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R{i + 1:03d}") for i in range(4)]
+    run = Run(layout, few_robots(orders, robots=4))
+    run.until(400_000)
+    assert all(run.codes(f"o{i}")[-1] == S.ORDER_STATUS_CODE_DONE for i in range(4))
+    assert run.fleet.open_orders() == [] and run.fleet._active == {}
+    kept = sorted(run.fleet.jobs)
+    assert len(kept) == 2, "only the latest FINISHED_KEPT finished orders are remembered"
+    job = run.fleet.jobs[kept[0]]
+    assert [s.status for s in job.log] == [S.ORDER_STATUS_CODE_DONE], "the last status only"
+    run.fleet.add_order(job.order)  # re-sent: answered with its status, not run again
+    assert [s.status for s in run.fleet.flush().statuses] == [S.ORDER_STATUS_CODE_DONE]
+    assert run.fleet.queue == []
