@@ -61,7 +61,7 @@ LATENCIES_KEPT = 10_000  # plan latencies kept for inspection (memory stays boun
 FINISHED_KEPT = 20_000  # finished orders remembered (their last status only), the oldest
 # forgotten first: enough to answer a re-sent order with its status rather than run it again
 PRUNE_KEEP_MS = 10_000  # reservations that ended this long ago are forgotten ...
-PRUNE_EVERY_MS = 1_000  # ... this often: pruning walks every timeline, and an interval that
+PRUNE_EVERY_MS = 5_000  # ... this often: pruning walks every timeline, and an interval that
 # ended in the past cannot conflict with a plan starting now, so doing it each 100 ms cycle
 # only cost time (a third of the fleet's CPU in an experiment run)
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
