@@ -389,6 +389,8 @@ class HumanAwarePlanner:
         track.last_report_ms = self.now_ms
         if not report.deviating or track.phase != "following":
             return
+        if track.activity == pb.HUMAN_ACTIVITY_DWELLING:
+            return  # at work on the task: a new plan would only start the task over
         if self.now_ms - track.last_hir_ms < self.config.hir_cooldown_ms:
             return
         track.last_hir_ms = self.now_ms

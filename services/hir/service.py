@@ -6,7 +6,8 @@ the workers' positions every cycle, and for each worker on a plan runs the estim
 mode: ``phir`` (the paper's HIR: deviation detection, HMM goal estimation, decision rule) or
 ``shir`` (the simple baseline). While a worker deviates it publishes a ``HirReport`` every
 cycle (deviating flag, per-goal probabilities, predicted paths, sim stamp) on
-``hir/<human>``, and one more when the alarm clears. Reports use the reliable high-priority
+``hir/<human>``, and one more when the alarm clears. A worker dwelling at their task is not
+watched (they are at work, not walking anywhere): their alarm clears. Reports use the reliable high-priority
 profile, so in lockstep the planner has tick *k*'s reports before tick *k+1*.
 
 A robot standing still on a lane that is also a walkway removes that edge from the road
@@ -94,8 +95,16 @@ class IntentionService:
             estimator = self.estimators.get(state.id)
             if estimator is None:
                 continue
-            prediction = estimator.update(state.pose.x, state.pose.y)
             was = self.deviating.get(state.id, False)
+            if state.activity == pb.HUMAN_ACTIVITY_DWELLING:
+                # At work on their task (often beside the walkway, off the path's nodes): not
+                # walking anywhere, so not deviating. Without this a pick beside a rack read
+                # as a deviation, and each reaction's new plan restarted the pick, for good.
+                self.deviating[state.id] = False
+                if was:
+                    reports.append(self._report(state, Prediction(False, {}, True, [])))
+                continue
+            prediction = estimator.update(state.pose.x, state.pose.y)
             self.deviating[state.id] = prediction.deviating
             if prediction.deviating or was:
                 reports.append(self._report(state, prediction))

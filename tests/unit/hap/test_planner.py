@@ -347,3 +347,16 @@ def test_an_assignment_for_a_worker_nobody_has_seen_stops_no_robot():
     assert hap.assign(pb.HumanAssignment(id="a1", human_id="ghost", target="h9"))
     outputs = [hap.step(t) for t in range(0, 400, 100)]
     assert fleet.requests == [] and not any(o.instructions for o in outputs)
+
+
+def test_a_deviation_report_for_a_worker_at_work_on_their_task_is_not_acted_on():
+    fleet = ScriptedFleet()
+    hap, _instructions = _corridor_worker(fleet, None, target="h9")
+    track = hap.humans["w1"]
+    plan = list(track.plan_nodes)
+    track.activity = pb.HUMAN_ACTIVITY_DWELLING  # e.g. picking beside the rack, off the nodes
+    report = pb.HirReport(human_id="w1", deviating=True, mode="phir", sim_ms=hap.now_ms)
+    report.paths.add(goal="h9", nodes=["h3", "h4", "h5"], probability=1.0)
+    hap.on_hir(report)
+    assert track.plan_nodes == plan, "a new plan would start the task over"
+    assert hap.step(hap.now_ms + 100).instructions == []
