@@ -7,8 +7,9 @@ mode: ``phir`` (the paper's HIR: deviation detection, HMM goal estimation, decis
 ``shir`` (the simple baseline). While a worker deviates it publishes a ``HirReport`` every
 cycle (deviating flag, per-goal probabilities, predicted paths, sim stamp) on
 ``hir/<human>``, and one more when the alarm clears. A worker dwelling at their task is not
-watched (they are at work, not walking anywhere): their alarm clears. Reports use the reliable high-priority
-profile, so in lockstep the planner has tick *k*'s reports before tick *k+1*.
+watched (they are at work, not walking anywhere): their alarm clears. Reports use the
+reliable high-priority profile, so in lockstep the planner has tick *k*'s reports before
+tick *k+1*.
 
 A robot standing still on a lane that is also a walkway removes that edge from the road
 graph (the distance matrix F is recomputed) until it moves on.

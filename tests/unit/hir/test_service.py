@@ -19,9 +19,7 @@ def _service() -> IntentionService:
     service = IntentionService(layout, "phir")
     walkway = sorted(n for n in layout.nodes if n.startswith("h"))
     plan = pb.HumanPlan(human_id="w1", nodes=walkway[:4])
-    service.follow(
-        pb.HumanInstruction(human_id="w1", kind=pb.INSTRUCTION_KIND_FOLLOW, plan=plan)
-    )
+    service.follow(pb.HumanInstruction(human_id="w1", kind=pb.INSTRUCTION_KIND_FOLLOW, plan=plan))
     return service
 
 
