@@ -756,6 +756,12 @@ class FleetManager:
 
     def _plan_current(self, view: RobotView, job: Job | None, cause: int, detail: str = "") -> bool:
         """Plan the robot's current phase and queue the plan; False (robot failed) if none."""
+        if job is not None and job.phase == Phase.FETCH and view.carried_rack == job.rack:
+            # The rack is on the robot, but the end of its fetch plan went unseen (the plan
+            # was interrupted or rejected as stale just as the lift finished). Planning the
+            # lift again could only be rejected ("already loaded"), forever: deliver it.
+            job.phase = Phase.DELIVER
+            self._status(job, pb.ORDER_STATUS_CODE_DELIVERING)
         request = self._request(view, job)
         if request is None:
             return False

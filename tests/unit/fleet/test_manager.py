@@ -260,3 +260,18 @@ def test_finished_orders_are_retired_and_the_oldest_forgotten(layout, monkeypatc
     run.fleet.add_order(job.order)  # re-sent: answered with its status, not run again
     assert [s.status for s in run.fleet.flush().statuses] == [S.ORDER_STATUS_CODE_DONE]
     assert run.fleet.queue == []
+
+
+def test_a_robot_found_loaded_after_an_interruption_goes_on_to_deliver(layout):
+    """Its fetch plan's end went unseen: planning the lift again was rejected for good."""
+    orders = [OrderSpec(at_s=0.5, id="o1", rack="R001")]
+    run = Run(layout, few_robots(orders, robots=2))
+    while run.codes("o1")[-1:] != [S.ORDER_STATUS_CODE_FETCHING]:
+        run.until(run.world.t_ms + 100)
+    robot = run.fleet.jobs["o1"].robot
+    while not run.world.robots[robot].carried_rack:  # the world goes on, the fleet's view
+        run.world.step()  # goes stale
+    run.fleet._interrupt(run.fleet.robots[robot])  # e.g. a plan rejected as stale
+    run.until(run.world.t_ms + 200_000)
+    assert run.rejected == 0
+    assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
