@@ -756,8 +756,12 @@ class FleetManager:
 
     def _plan_current(self, view: RobotView, job: Job | None, cause: int, detail: str = "") -> bool:
         """Plan the robot's current phase and queue the plan; False (robot failed) if none."""
-        loaded = bool(view.carried_rack) and view.carried_rack == getattr(job, "rack", None)
-        if job is not None and job.phase == Phase.FETCH and loaded:
+        if (
+            job is not None
+            and job.phase == Phase.FETCH
+            and view.carried_rack
+            and view.carried_rack == job.rack
+        ):
             # The rack is on the robot, but the end of its fetch plan went unseen (the plan
             # was interrupted or rejected as stale just as the lift finished). Planning the
             # lift again could only be rejected ("already loaded"), forever: deliver it.
