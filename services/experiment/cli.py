@@ -98,14 +98,23 @@ def run(args: argparse.Namespace) -> int:
 def add_report_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``aisle experiment-report``."""
     parser.add_argument("--out", required=True, metavar="DIR", help="the experiment's folder")
+    parser.add_argument(
+        "--remeasure",
+        action="store_true",
+        help="measure every run again from its record first (rewrites runs.jsonl and .csv)",
+    )
 
 
 def run_report(args: argparse.Namespace) -> int:
-    """Rebuild OUT/report.md and OUT/*.png from OUT/runs.jsonl."""
+    """Rebuild OUT/report.md and OUT/*.png from OUT/runs.jsonl (re-measured with
+    ``--remeasure``)."""
     from services.experiment.report import write_report
+    from services.experiment.runner import remeasure_runs
 
     if not (Path(args.out) / "runs.jsonl").is_file():
         raise ConfigError(f"experiment-report: no {Path(args.out) / 'runs.jsonl'}")
+    if args.remeasure:
+        print(f"measured {remeasure_runs(Path(args.out))} runs again from their records")
     print(f"wrote {write_report(Path(args.out))}")
     return 0
 

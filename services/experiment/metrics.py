@@ -12,6 +12,11 @@ returns a flat dict of what the experiment compares. Definitions:
     Encounters / (duration / 60 s); the duration is the end line's sim time.
 ``encounter_times_s``
     The sim time of every encounter event (for the encounters-over-time figure).
+``encounters_by_situation``
+    Encounters counted by what the worker and the robot were doing in the cycle before
+    (``walking / moving``: the worker's ``HumanActivity`` and the robot's ``MotionState``,
+    lower case without prefix): whether workers walk into moving robots, or robots drive
+    up to waiting or working workers, says which part of the system an encounter is owed to.
 ``replans_by_cause`` / ``replans``
     The fleet manager's ``replan`` events counted by cause (``REPLAN_CAUSE_NEW_JOB`` becomes
     ``new_job``), and their total.
@@ -61,6 +66,18 @@ from services.common.errors import AisleError
 CAUSE_PREFIX = "REPLAN_CAUSE_"
 WAITING, STOPPED = 5, 4
 """The HumanActivity values of a worker waiting for a plan and of one told to stop."""
+ACTIVITY_NAMES = {1: "idle", 2: "walking", 3: "dwelling", 4: "stopped", 5: "waiting"}
+"""HumanActivity values by name (as in the proto, lower case, no prefix)."""
+MOTION_NAMES = {
+    1: "stopped",
+    2: "waiting",
+    3: "moving",
+    4: "lifting",
+    5: "setting_down",
+    6: "safety_stop",
+    7: "blocked",
+}
+"""MotionState values by name (as in the proto, lower case, no prefix)."""
 ARRIVAL_RADIUS_M = 0.5
 """A worker within this distance of their deviation target has arrived (half a node spacing)."""
 
@@ -105,6 +122,8 @@ class _Tally:
     deviations: list[_Deviation] = field(default_factory=list)
     reports: dict[str, list[_Report]] = field(default_factory=dict)
     activity_cycles: Counter[int] = field(default_factory=Counter)
+    encounter_situations: Counter[str] = field(default_factory=Counter)
+    last_cycle: Mapping[str, Any] | None = None
     last_t_ms: int = 0
 
 
@@ -135,12 +154,22 @@ def _percentile(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(values, q)), 3) if values else None
 
 
+def _situation(before: Mapping[str, Any], encounter: Mapping[str, Any]) -> str:
+    """``<worker activity> / <robot motion>`` in the cycle ``before`` an encounter."""
+    human_id, robot_id = encounter.get("human_id"), encounter.get("robot_id")
+    activity = next((h[3] for h in before.get("humans", []) if h[0] == human_id), 0)
+    motion = next((r[4] for r in before.get("robots", []) if r[0] == robot_id), 0)
+    return f"{ACTIVITY_NAMES.get(activity, 'unknown')} / {MOTION_NAMES.get(motion, 'unknown')}"
+
+
 def _cycle(tally: _Tally, data: Mapping[str, Any], positions: NodePositions | None) -> None:
     t = int(data["t"])
     tally.last_t_ms = t
+    before, tally.last_cycle = tally.last_cycle or data, data
     for event in data.get("events", []):
         if "encounter" in event:
             tally.encounter_times_s.append(int(event.get("sim_ms", t)) / 1000)
+            tally.encounter_situations[_situation(before, event["encounter"])] += 1
         elif "replan" in event:
             replan = event["replan"]
             tally.replans[cause_name(replan.get("cause"))] += 1
@@ -275,6 +304,7 @@ def run_metrics(
         "deviations": len(tally.deviations),
         **_hir_metrics(tally),
         "encounter_times_s": tally.encounter_times_s,
+        "encounters_by_situation": dict(sorted(tally.encounter_situations.items())),
     }
 
 

@@ -402,6 +402,13 @@ def render_markdown(rows: list[dict[str, Any]], config: dict[str, Any] | None = 
         "### Human replans by cause (mean per run)",
         "",
         *causes_table(rows, "human_replans_by_cause"),
+        "",
+        "### Encounters by situation (mean per run)",
+        "",
+        "What the worker / the robot were doing in the cycle before each encounter (a worker "
+        "coming within safety region 1 of a robot).",
+        "",
+        *causes_table(rows, "encounters_by_situation"),
     ]
     if ok_rows(rows):
         parts += [

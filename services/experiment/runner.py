@@ -547,6 +547,33 @@ def write_results(out: Path, rows: list[dict[str, Any]]) -> None:
         writer.writerows(flat)
 
 
+def remeasure_runs(out: Path) -> int:
+    """Measure every completed run of ``OUT/runs.jsonl`` again from its record (after the
+    metrics' definitions changed: the records are the truth) and rewrite the outputs.
+    A record is looked for at its row's path, then under ``OUT/records/``. Returns how many
+    runs were measured; raises :class:`ConfigError` for a run whose record is gone."""
+    from services.common.layout import load_layout
+    from services.experiment.metrics import record_metrics
+
+    rows = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines() if line]
+    info_path = out / "experiment.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    layout = load_layout(info.get("layout", "default"))
+    positions = {n: (node.x, node.y) for n, node in layout.nodes.items()}
+    measured = 0
+    for row in rows:
+        if row.get("status") != "ok":
+            continue
+        candidates = [Path(row.get("record", "")), out / "records" / f"{row.get('site')}.jsonl"]
+        record = next((p for p in candidates if p.is_file()), None)
+        if record is None:
+            raise ConfigError(f"experiment-report: the record of {row.get('site')} is gone")
+        row.update(record_metrics(record, positions))
+        measured += 1
+    write_results(out, rows)
+    return measured
+
+
 def _children_cpu_s() -> float:
     """CPU seconds (user + system) of the finished child processes so far."""
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -62,8 +62,12 @@ def synthetic_record(*, late_g1_report: bool = False) -> list[dict[str, Any]]:
                 "human_replan": {"human_id": "h1", "cause": "REPLAN_CAUSE_HIR"},
             }
         ],
-        30_000: [{"seq": "3", "sim_ms": "30000", "encounter": {"robot_id": "r001"}}],
-        90_000: [{"seq": "4", "sim_ms": "90000", "encounter": {"robot_id": "r001"}}],
+        30_000: [
+            {"seq": "3", "sim_ms": "30000", "encounter": {"robot_id": "r001", "human_id": "h1"}}
+        ],
+        90_000: [
+            {"seq": "4", "sim_ms": "90000", "encounter": {"robot_id": "r001", "human_id": "h2"}}
+        ],
     }
     g1_at = 3500 if late_g1_report else 2500
     hir: dict[int, list[dict[str, Any]]] = {
@@ -83,7 +87,7 @@ def synthetic_record(*, late_g1_report: bool = False) -> list[dict[str, Any]]:
         cycle: dict[str, Any] = {
             "kind": "cycle",
             "t": t,
-            "robots": [["r001", 1.0, 1.0, 0.0, 1, "n1", "", "p1"]],
+            "robots": [["r001", 1.0, 1.0, 0.0, 1 if t < 60_000 else 3, "n1", "", "p1"]],
             "humans": [
                 ["h1", *h1_xy, 2, h1_deviating, "g1" if h1_deviating else "", "h1-1"],
                 [
@@ -122,6 +126,8 @@ def test_counters_deliveries_and_encounter_rate():
     assert m["encounters"] == 2
     assert m["encounters_per_min"] == pytest.approx(1.0)  # 2 in two minutes
     assert m["encounter_times_s"] == [30.0, 90.0]
+    # h1 walks into the stopped robot; the robot, moving by then, meets h2 walking.
+    assert m["encounters_by_situation"] == {"walking / moving": 1, "walking / stopped": 1}
     assert (m["collisions"], m["safety_stops"]) == (0, 3)
     assert (m["human_waiting_s"], m["human_stopped_s"]) == (10.0, 0.0)  # h2 until 10 s
 
@@ -196,3 +202,26 @@ def test_cause_names_and_predicted_nodes():
     r = report(0, "h1", True, ["g1"], {"g2": 0.7, "g3": 0.3})
     assert predicted_nodes(r) == {"g1", "g2"}  # the paths' goals and the most probable goal
     assert predicted_nodes(report(0, "h1", False, [])) == frozenset()
+
+
+def test_runs_are_measured_again_from_their_records(tmp_path: Path):
+    from services.common.errors import ConfigError
+    from services.experiment.runner import remeasure_runs
+
+    (tmp_path / "records").mkdir()
+    record = tmp_path / "records" / "exp-phir-h1-r01.jsonl"
+    record.write_text("".join(json.dumps(line) + "\n" for line in synthetic_record()))
+    stale = {"mode": "phir", "humans": 1, "run": 1, "seed": 1, "status": "ok"}
+    stale |= {"site": "exp-phir-h1-r01", "record": "/moved/away.jsonl", "encounters": 99}
+    failed = {"mode": "nhir", "humans": 1, "run": 1, "seed": 1, "status": "failed"}
+    failed |= {"site": "exp-nhir-h1-r01", "record": "/nowhere.jsonl"}
+    runs = tmp_path / "runs.jsonl"
+    runs.write_text(json.dumps(stale) + "\n" + json.dumps(failed) + "\n")
+    assert remeasure_runs(tmp_path) == 1
+    rows = {r["site"]: r for r in map(json.loads, runs.read_text().splitlines())}
+    assert rows["exp-phir-h1-r01"]["encounters"] == 2
+    assert rows["exp-phir-h1-r01"]["encounters_by_situation"]["walking / moving"] == 1
+    assert rows["exp-nhir-h1-r01"] == failed, "a failed run has no record to measure"
+    record.unlink()
+    with pytest.raises(ConfigError, match="is gone"):
+        remeasure_runs(tmp_path)
