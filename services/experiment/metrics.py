@@ -15,8 +15,9 @@ returns a flat dict of what the experiment compares. Definitions:
 ``encounters_by_situation``
     Encounters counted by what the worker and the robot were doing in the cycle before
     (``walking / moving``: the worker's ``HumanActivity`` and the robot's ``MotionState``,
-    lower case without prefix): whether workers walk into moving robots, or robots drive
-    up to waiting or working workers, says which part of the system an encounter is owed to.
+    lower case without prefix; ``walking (deviating)`` when the worker's true ``deviating``
+    flag was on): whether workers walk into moving robots, or robots drive up to waiting or
+    working workers, says which part of the system an encounter is owed to.
 ``replans_by_cause`` / ``replans``
     The fleet manager's ``replan`` events counted by cause (``REPLAN_CAUSE_NEW_JOB`` becomes
     ``new_job``), and their total.
@@ -157,9 +158,12 @@ def _percentile(values: list[float], q: float) -> float | None:
 def _situation(before: Mapping[str, Any], encounter: Mapping[str, Any]) -> str:
     """``<worker activity> / <robot motion>`` in the cycle ``before`` an encounter."""
     human_id, robot_id = encounter.get("human_id"), encounter.get("robot_id")
-    activity = next((h[3] for h in before.get("humans", []) if h[0] == human_id), 0)
+    human = next((h for h in before.get("humans", []) if h[0] == human_id), None)
     motion = next((r[4] for r in before.get("robots", []) if r[0] == robot_id), 0)
-    return f"{ACTIVITY_NAMES.get(activity, 'unknown')} / {MOTION_NAMES.get(motion, 'unknown')}"
+    worker = ACTIVITY_NAMES.get(human[3], "unknown") if human else "unknown"
+    if human and human[4]:
+        worker += " (deviating)"
+    return f"{worker} / {MOTION_NAMES.get(motion, 'unknown')}"
 
 
 def _cycle(tally: _Tally, data: Mapping[str, Any], positions: NodePositions | None) -> None:

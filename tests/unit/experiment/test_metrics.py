@@ -225,3 +225,20 @@ def test_runs_are_measured_again_from_their_records(tmp_path: Path):
     record.unlink()
     with pytest.raises(ConfigError, match="is gone"):
         remeasure_runs(tmp_path)
+
+
+def test_an_encounter_situation_names_a_deviating_worker():
+    from services.experiment.metrics import _situation
+
+    before = {
+        "humans": [["h1", 0.0, 0.0, 2, True, "g1", "p"], ["h2", 0.0, 0.0, 5, False, "", ""]],
+        "robots": [
+            ["r1", 0.0, 0.0, 0.0, 3, "n1", "", "p1"],
+            ["r2", 0.0, 0.0, 0.0, 6, "n2", "", ""],
+        ],
+    }
+    assert (
+        _situation(before, {"human_id": "h1", "robot_id": "r1"}) == "walking (deviating) / moving"
+    )
+    assert _situation(before, {"human_id": "h2", "robot_id": "r2"}) == "waiting / safety_stop"
+    assert _situation(before, {"human_id": "h9", "robot_id": "r9"}) == "unknown / unknown"
