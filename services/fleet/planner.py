@@ -60,7 +60,9 @@ _EPS = 1e-9
 _MAX_LEVELS = 8
 _DEADLINE_CHECK_EVERY = 256
 _ACTIONS = (pb.STEP_ACTION_HOLD, pb.STEP_ACTION_LIFT, pb.STEP_ACTION_SET_DOWN)
-_FREE_CACHE_SIZE = 1024  # least recently used first out; each entry holds an ``avoid`` set
+_FREE_CACHE_SIZE = 1024  # least recently used first out; each entry holds an ``avoid`` set,
+_FREE_CACHE_NODES = 1_000_000  # and those sets hold this many nodes at most in all (a loaded
+# robot avoids every rack node: 16,000 on the MovingAI map, half a megabyte per entry)
 _STOP_CACHE_SIZE = 65536
 _VIRTUAL = FOREVER + 1  # window key of the virtual origin of a plan starting mid-lane
 _RETIME_SLACK_MS = 3000  # a timed route this much later than its route search predicted: try more
@@ -1097,6 +1099,7 @@ class ReservationTable:
         self.plans: dict[str, Plan] = {}
         self._action_ms = math.ceil(graph.layout.robot.lift_time_s * 1000)
         self._free: OrderedDict[tuple[object, ...], tuple[int, Timed, Query]] = OrderedDict()
+        self._free_nodes = 0  # the avoided nodes the cached entries hold
 
     # planning ------------------------------------------------------------------------------
     def plan(self, request: PlanRequest) -> Plan:
@@ -1126,8 +1129,11 @@ class ReservationTable:
             return found
         free_query = dataclasses.replace(query, start_ms=0, ready_ms=key[3], deadline=None)
         timed = timed_route(self.model, _NO_RESERVATIONS, free_query, self.config.route_speeds)
-        if len(self._free) >= _FREE_CACHE_SIZE:
-            self._free.popitem(last=False)
+        self._free_nodes += len(query.avoid)
+        while self._free and (
+            len(self._free) >= _FREE_CACHE_SIZE or self._free_nodes > _FREE_CACHE_NODES
+        ):
+            self._free_nodes -= len(self._free.popitem(last=False)[1][2].avoid)
         found = self._free[key] = (timed.arrival_ms, timed, free_query)
         return found
 

@@ -895,3 +895,15 @@ def test_the_free_timing_cache_is_bounded_and_keeps_the_recent_requests(monkeypa
     goals = [key[2] for key in table._free]
     assert goals == ["a3", "a1", "a4"]
     assert table.plan(requests[0]).free_optimum_ms == first
+
+
+def test_the_free_timing_cache_also_bounds_the_avoided_nodes_it_holds(monkeypatch):
+    import services.fleet.planner as planner_module
+
+    monkeypatch.setattr(planner_module, "_FREE_CACHE_NODES", 5)
+    table = corridor_table()
+    for goal in ("a2", "a3", "a4"):  # each avoids 2 nodes: the third pushes the first out
+        table.plan(PlanRequest("r1", "a0", goal, 1000, avoid=frozenset({"b1", "b2"})))
+        assert table._free_nodes == sum(len(entry[2].avoid) for entry in table._free.values())
+        assert table._free_nodes <= 5
+    assert [key[2] for key in table._free] == ["a3", "a4"]
