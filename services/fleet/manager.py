@@ -155,6 +155,7 @@ class FleetManager:
         self._finished: deque[str] = deque()  # retired orders, oldest first
         self.queue: list[str] = []  # order ids waiting for a robot, in arrival order
         self.rack_at: dict[str, str] = {r.node: r.id for r in layout.racks.values()}
+        self._rack_nodes: frozenset[str] | None = None  # rack_at's keys, until a rack moves
         self.rack_node: dict[str, str] = {r.id: r.node for r in layout.racks.values()}
         self.busy_racks: set[str] = set()
         self.storage_targets: set[str] = set()
@@ -182,6 +183,7 @@ class FleetManager:
         """
         self.rack_at = {r.node: r.id for r in snapshot.racks if r.node}
         self.rack_node = {r.id: r.node for r in snapshot.racks}
+        self._rack_nodes = None
         self.observe(snapshot.robots, [], adopt=True)
         for view in self._robots():
             if view.job:
@@ -230,9 +232,11 @@ class FleetManager:
             if view.carried_rack and not state.carried_rack and not is_lane(state.node):
                 self.rack_at[state.node] = view.carried_rack
                 self.rack_node[view.carried_rack] = state.node
+                self._rack_nodes = None
             if state.carried_rack and not view.carried_rack:
                 self.rack_at.pop(self.rack_node.get(state.carried_rack, ""), None)
                 self.rack_node[state.carried_rack] = ""
+                self._rack_nodes = None
             view.carried_rack = state.carried_rack
             view.seen = True
         for event in events:
@@ -722,7 +726,7 @@ class FleetManager:
             if heading_to is None:
                 return None
         carrying = bool(view.carried_rack)
-        forbidden = frozenset(self.rack_at) if carrying else frozenset()
+        forbidden = self._occupied_rack_nodes() if carrying else frozenset()
         hold = self.config.goal_hold_ms
         if job is None or job.phase == Phase.DONE:
             goal = self._charger_for(view)
@@ -997,6 +1001,13 @@ class FleetManager:
         job.rack = job.order.rack
         self._status(job, pb.ORDER_STATUS_CODE_QUEUED, reason)
         self.queue.insert(0, job.id)
+
+    def _occupied_rack_nodes(self) -> frozenset[str]:
+        """The nodes a rack stands on (a loaded robot may not drive under them), built again
+        only after a rack moved: on a large map it is thousands of nodes per plan request."""
+        if self._rack_nodes is None:
+            self._rack_nodes = frozenset(self.rack_at)
+        return self._rack_nodes
 
     def _least_loaded_station(self) -> str:
         load = {s: 0 for s in self.layout.stations}

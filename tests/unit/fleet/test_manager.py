@@ -275,3 +275,17 @@ def test_a_robot_found_loaded_after_an_interruption_goes_on_to_deliver(layout):
     run.until(run.world.t_ms + 200_000)
     assert run.rejected == 0
     assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
+
+
+def test_the_rack_nodes_follow_the_racks_as_robots_carry_them(layout):
+    orders = [OrderSpec(at_s=0.5, id="o1", rack="R001")]
+    run = Run(layout, few_robots(orders, robots=2))
+    before = run.fleet._occupied_rack_nodes()
+    assert before == frozenset(run.world.rack_at)
+    node = layout.racks["R001"].node
+    while run.codes("o1")[-1:] != [S.ORDER_STATUS_CODE_DELIVERING]:
+        run.until(run.world.t_ms + 100)
+    assert node not in run.fleet._occupied_rack_nodes(), "lifted: no longer in the way"
+    run.until(400_000)
+    assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
+    assert run.fleet._occupied_rack_nodes() == frozenset(run.world.rack_at)
