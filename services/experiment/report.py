@@ -303,6 +303,33 @@ def causes_table(rows: list[dict[str, Any]], key: str) -> list[str]:
     return lines
 
 
+def situations_table(rows: list[dict[str, Any]], least: float = 0.5) -> list[str]:
+    """Mean encounters per run by situation (``encounters_by_situation``), one row per
+    situation, most frequent first; situations under ``least`` in every column are summed
+    into one ``other`` row."""
+    done = ok_rows(rows)
+    columns = [(h, m) for h in humans_of(rows) for m in modes_of(rows)]
+    means: dict[str, list[float]] = {}
+    for i, (humans, mode) in enumerate(columns):
+        cell = [r for r in done if r["humans"] == humans and r["mode"] == mode]
+        for r in cell:
+            for situation, count in r.get("encounters_by_situation", {}).items():
+                means.setdefault(situation, [0.0] * len(columns))[i] += count / len(cell)
+    if not means:
+        return ["(none)"]
+    kept = {k: v for k, v in means.items() if max(v) >= least}
+    other = [sum(v[i] for k, v in means.items() if k not in kept) for i in range(len(columns))]
+    lines = [
+        "| worker / robot |" + "".join(f" {h} / {m.upper()} |" for h, m in columns),
+        "|---|" + "---|" * len(columns),
+    ]
+    for situation, values in sorted(kept.items(), key=lambda kv: (-sum(kv[1]), kv[0])):
+        lines.append(f"| {situation} |" + "".join(f" {v:.1f} |" for v in values))
+    if any(other):
+        lines.append("| other |" + "".join(f" {v:.1f} |" for v in other))
+    return lines
+
+
 def _setup_lines(rows: list[dict[str, Any]], config: dict[str, Any]) -> list[str]:
     done = len(ok_rows(rows))
     lines = []
@@ -406,9 +433,9 @@ def render_markdown(rows: list[dict[str, Any]], config: dict[str, Any] | None = 
         "### Encounters by situation (mean per run)",
         "",
         "What the worker / the robot were doing in the cycle before each encounter (a worker "
-        "coming within safety region 1 of a robot).",
+        "coming within safety region 1 of a robot); columns are workers / mode.",
         "",
-        *causes_table(rows, "encounters_by_situation"),
+        *situations_table(rows),
     ]
     if ok_rows(rows):
         parts += [

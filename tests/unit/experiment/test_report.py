@@ -155,3 +155,22 @@ def test_a_single_run_has_no_std_and_short_runs_are_flagged():
     text = render_markdown([row("nhir", 1, 1, duration_s=120.0)], {"runs": 2, "duration_s": 120})
     assert table_row(text, "one human: robot deliveries")[0] == "50.0 (n=1)"
     assert "not comparable" in text
+
+
+def test_encounters_by_situation_are_a_row_each_the_rare_summed():
+    from services.experiment.report import situations_table
+
+    rows = [
+        row("nhir", 1, 1, encounters_by_situation={"walking / moving": 3, "waiting / moving": 1}),
+        row("nhir", 1, 2, encounters_by_situation={"walking / moving": 1, "idle / lifting": 0}),
+        row("phir", 1, 1, encounters_by_situation={"waiting / moving": 2}),
+    ]
+    lines = situations_table(rows, least=1.0)
+    assert lines[0] == "| worker / robot | 1 / NHIR | 1 / PHIR |"
+    assert lines[2:] == [
+        "| waiting / moving | 0.5 | 2.0 |",
+        "| walking / moving | 2.0 | 0.0 |",
+    ], "means per run, most frequent in all first; idle / lifting (never 1.0) is in no row"
+    rare = situations_table(rows, least=2.5)
+    assert rare[-1] == "| other | 2.5 | 2.0 |", "what is rare everywhere is summed"
+    assert situations_table([row("nhir", 1, 1)]) == ["(none)"]
