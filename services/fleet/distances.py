@@ -7,12 +7,18 @@ warehouse (55k nodes, 16k racks) one table takes 0.2-0.5 s and about 5 MB, and e
 for a new rack asks for a new one: the fleet manager's memory grows without bound and its
 cycle stalls. :class:`FastMotionModel` answers the same question (same lanes, same lengths,
 same "nodes that can reach the goal" keys) with scipy's compiled Dijkstra and keeps only the
-``kept`` most recently used tables.
+``kept`` most recently used tables, each a :class:`DistanceTable`: one array of floats over
+the graph's nodes rather than a dict (about 0.44 MB instead of 2.8 MB on that layout, so
+that the bound is small as well as finite: 64 dict tables had grown the fleet's memory by
+180 MB).
 """
 
 from __future__ import annotations
 
+import math
+from array import array
 from collections import OrderedDict
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -21,9 +27,52 @@ from scipy.sparse.csgraph import dijkstra
 from services.common.resources import ResourceGraph
 from services.fleet.planner import MotionModel
 
-DISTANCE_TABLES_KEPT = 64
-"""Goal-distance tables kept (least recently used first out): about 300 MB on a 55k-node
+DISTANCE_TABLES_KEPT = 128
+"""Goal-distance tables kept (least recently used first out): about 56 MB on a 55k-node
 layout, all of them on the shipped one."""
+
+
+class DistanceTable(Mapping[str, float]):
+    """The distance in metres to one goal from every node that can reach it, read like the
+    dict :meth:`MotionModel.distances` returns (``get``, ``[]``, ``in``, iteration in node
+    order), stored as one float array over the graph's node index shared by all tables:
+    ``inf`` marks a node that cannot reach the goal (not a key)."""
+
+    __slots__ = ("_ids", "_index", "_len", "_row")
+
+    def __init__(self, index: dict[str, int], ids: list[str], row: np.ndarray) -> None:
+        self._index, self._ids = index, ids
+        self._row = array("d", np.asarray(row, dtype=np.float64).tobytes())
+        self._len = int(np.count_nonzero(np.isfinite(row)))
+
+    def get(self, node: str, default: float | None = None) -> float | None:  # type: ignore[override]
+        """The distance from ``node``, or ``default`` when it cannot reach the goal."""
+        i = self._index.get(node)
+        if i is None:
+            return default
+        d = self._row[i]
+        return default if d == math.inf else d
+
+    def __getitem__(self, node: str) -> float:
+        d = self.get(node)
+        if d is None:
+            raise KeyError(node)
+        return d
+
+    def __contains__(self, node: object) -> bool:
+        return isinstance(node, str) and self.get(node) is not None
+
+    def __iter__(self) -> Iterator[str]:
+        ids, inf = self._ids, math.inf
+        return (ids[i] for i, d in enumerate(self._row) if d != inf)
+
+    def __len__(self) -> int:
+        return self._len
+
+    @property
+    def nbytes(self) -> int:
+        """The bytes the table's own array holds."""
+        return self._row.itemsize * len(self._row)
 
 
 class FastMotionModel(MotionModel):
@@ -54,21 +103,19 @@ class FastMotionModel(MotionModel):
         rows = np.array([k[0] for k in weights], dtype=np.int64)
         cols = np.array([k[1] for k in weights], dtype=np.int64)
         self._matrix = csr_matrix((list(weights.values()), (rows, cols)), shape=(n, n))
-        self._tables: OrderedDict[str, dict[str, float]] = OrderedDict()
+        self._tables: OrderedDict[str, DistanceTable] = OrderedDict()
         self.computed = 0
         """Tables computed so far (cache misses)."""
 
-    def distances(self, goal: str) -> dict[str, float]:
+    def distances(self, goal: str) -> DistanceTable:
         """Graph distance in metres from every node that can reach ``goal`` (cached, LRU)."""
         found = self._tables.get(goal)
         if found is not None:
             self._tables.move_to_end(goal)
             return found
         row = dijkstra(self._matrix, directed=True, indices=self._index[goal])
-        reached = np.flatnonzero(np.isfinite(row))
-        ids = self._ids
-        found = dict(zip([ids[i] for i in reached], row[reached].tolist(), strict=True))
-        found[goal] = 0.0
+        row[self._index[goal]] = 0.0
+        found = DistanceTable(self._index, self._ids, row)
         self._tables[goal] = found
         self.computed += 1
         while len(self._tables) > self.kept:

@@ -36,7 +36,7 @@ import itertools
 import logging
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 from services.common.layout import Layout, NodeKind
@@ -1039,7 +1039,7 @@ class FleetManager:
     def _heading_to(self, view: RobotView) -> str | None:
         return view.heading_to or None
 
-    def _distances_to(self, target: str) -> dict[str, float]:
+    def _distances_to(self, target: str) -> Mapping[str, float]:
         """Driving distance from every node to ``target`` (the planner's goal-distance
         table: Dijkstra over the lanes, a bounded number cached)."""
         return self.model.distances(target)

@@ -435,7 +435,7 @@ class MotionModel:
             self._stop_rows[remaining] = found
         return found
 
-    def distances(self, goal: str) -> dict[str, float]:
+    def distances(self, goal: str) -> Mapping[str, float]:
         """Graph distance in metres from every node that can reach ``goal`` (cached)."""
         found = self._distances.get(goal)
         if found is None:

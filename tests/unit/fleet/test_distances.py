@@ -36,3 +36,26 @@ def test_the_cache_is_bounded_and_least_recently_used() -> None:
     fast.distances(b)
     assert fast.computed == 4, "b should have been evicted and computed again"
     assert len(fast._tables) == 2
+
+
+def test_a_table_reads_like_the_dict_it_replaces() -> None:
+    reference, fast = MotionModel(GRAPH), FastMotionModel(GRAPH)
+    goal = next(iter(LAYOUT.racks.values())).node
+    expected, got = reference.distances(goal), fast.distances(goal)
+    unreachable = next((n for n in fast.neighbors if n not in expected), None)
+    assert len(got) == len(expected)
+    assert sorted(got) == sorted(expected), "the keys are the nodes that reach the goal"
+    assert got[goal] == 0.0 and got.get(goal) == 0.0
+    assert got.get("no such node") is None and got.get("no such node", -1.0) == -1.0
+    assert "no such node" not in got and 42 not in got
+    with pytest.raises(KeyError):
+        got["no such node"]
+    if unreachable is not None:  # a node that cannot reach the goal is not a key
+        assert unreachable not in got and got.get(unreachable, -1.0) == -1.0
+    assert dict(got.items()) == pytest.approx(expected)
+
+
+def test_a_table_is_an_array_not_a_dict() -> None:
+    fast = FastMotionModel(GRAPH)
+    table = fast.distances(sorted(LAYOUT.chargers)[0])
+    assert table.nbytes == 8 * len(fast.neighbors), "one float per node of the graph"
