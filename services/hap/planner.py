@@ -396,6 +396,7 @@ class HumanAwarePlanner:
         track.last_hir_ms = self.now_ms
         path = self._hir_path(track, report)
         if path is None:
+            self._hold_spot(track)
             self._instruct(
                 track,
                 pb.INSTRUCTION_KIND_STOP,
@@ -436,7 +437,11 @@ class HumanAwarePlanner:
             if stopped or self.now_ms >= track.stop_deadline_ms:
                 self._plan(track)
             return
-        if track.phase in ("waiting", "stopped") and self.now_ms >= track.retry_at_ms:
+        if track.phase in ("waiting", "stopped") and self.now_ms < track.retry_at_ms:
+            if self.now_ms - track.windows_at_ms >= config.refresh_ms:
+                self._hold_spot(track)
+            return
+        if track.phase in ("waiting", "stopped"):
             if track.phase == "stopped" and track.stopped_by_hir and self._retry_hir(track):
                 return
             track.stopped_by_hir = False
@@ -553,6 +558,7 @@ class HumanAwarePlanner:
         # The evasive manoeuvre: the worker's path ignoring robots, robots out of its way.
         path = self.geometry.path(here, track.goal) if track.goal else None
         if path is None:
+            self._hold_spot(track)
             self._release_robots(track)
             if self._step_back(track):
                 return
@@ -580,6 +586,7 @@ class HumanAwarePlanner:
                 f"robots moved aside: {', '.join(reply.robot_ids) or 'none'}",
             )
             return
+        self._hold_spot(track)  # the failed evasion took the worker's windows with it
         self._release_robots(track)
         if self._step_back(track):
             return
@@ -649,6 +656,8 @@ class HumanAwarePlanner:
             )
             if reply is None:
                 return self._cannot_plan(track, cause)
+        if not (path is not None and reply is not None and reply.ok):
+            self._hold_spot(track)  # the worker stops here; a failed evasion took the windows
         self._release_robots(track)
         if path is not None and reply is not None and reply.ok:
             moved = ", ".join(reply.robot_ids) or "none"
@@ -715,6 +724,17 @@ class HumanAwarePlanner:
             is not None
         ):
             track.windows_at_ms = self.now_ms
+
+    def _hold_spot(self, track: HumanTrack) -> None:
+        """A worker told to wait or to stop keeps region 2 around where they stand for the
+        horizon (refreshed while they wait), so robots released or replanned meanwhile go round
+        them. Without it a failed evasion had taken the worker's windows with it, and the
+        released robots drove up to the waiting worker: "waiting / moving" was 13 of a run's
+        encounters with three workers (NHIR, docs/experiment at ea75cc2)."""
+        windows = self._windows(track, [])
+        request = pb.HumanWindows(human_id=track.id, windows=windows)
+        self._call(pb.FleetRequest(human_windows=request))
+        track.windows_at_ms = self.now_ms  # tried: a fleet that does not answer is retried later
 
     def _remaining(self, track: HumanTrack) -> list[str]:
         """The part of the worker's plan still ahead (from the plan node nearest to them)."""

@@ -252,10 +252,16 @@ def _states(
     return humans, robots
 
 
-def _corridor_worker(fleet: ScriptedFleet, robot_at: tuple[float, float] | None, target: str):
-    layout = corridor()
-    hap = HumanAwarePlanner(layout, fleet, HapConfig(mode="phir"))
-    hap.observe(*_states((0.0, 4.0), robot_at))  # the worker at h0
+def _corridor_worker(
+    fleet: ScriptedFleet,
+    robot_at: tuple[float, float] | None,
+    target: str,
+    human_y: float = 4.0,
+    config: HapConfig | None = None,
+):
+    layout = corridor(human_y=human_y)
+    hap = HumanAwarePlanner(layout, fleet, config or HapConfig(mode="phir"))
+    hap.observe(*_states((0.0, human_y), robot_at))  # the worker at h0
     hap.assign(pb.HumanAssignment(id="a1", human_id="w1", target=target))
     outputs = [hap.step(t) for t in range(0, 400, 100)]
     return hap, [i for o in outputs for i in o.instructions]
@@ -280,6 +286,42 @@ def test_an_evasion_that_fails_for_a_robot_makes_the_worker_wait():
     assert "evasion failed for r1" in instructions[0].reason
     assert hap.humans["w1"].phase == "waiting"
     assert kinds[-1] == "replan", "the interrupted robots are released"
+
+
+def test_a_worker_told_to_wait_keeps_their_spot_before_the_robots_are_released():
+    # A failed evasion takes the worker's windows with it: without new ones, the released
+    # robots were planned straight through where the worker stands ("waiting / moving").
+    fleet = ScriptedFleet(evade_ok=False)
+    # The walkway 1.5 m from the robots' corridor: a0 and a1 are within the worker's region 2.
+    hap, _instructions = _corridor_worker(fleet, (5.0, 1.5), target="h9", human_y=1.5)
+    kinds = [r.WhichOneof("kind") for r in fleet.requests]
+    held = kinds.index("human_windows", kinds.index("evade"))
+    assert held < len(kinds) - 1 and kinds[-1] == "replan", kinds
+    windows = fleet.requests[held].human_windows
+    assert windows.human_id == "w1" and windows.windows
+    here = hap.geometry.resources_near(0.0, 1.5)
+    assert "a0" in here
+    assert {w.resource for w in windows.windows} == set(here), "region 2 around the worker"
+    horizon = hap.config.horizon_ms
+    assert all(w.exit_ms - w.enter_ms == horizon for w in windows.windows), "the whole horizon"
+
+
+def test_a_waiting_worker_keeps_their_spot_until_the_retry():
+    fleet = ScriptedFleet(evade_ok=False)
+    config = HapConfig(mode="phir", refresh_ms=1_000)  # the first retry comes after 3 s
+    hap, _instructions = _corridor_worker(fleet, (5.0, 1.5), "h9", human_y=1.5, config=config)
+    track = hap.humans["w1"]
+    assert track.phase == "waiting"
+    sent_at, refresh = track.windows_at_ms, config.refresh_ms
+    assert sent_at + refresh < track.retry_at_ms
+    before = len(fleet.requests)
+    for t in range(hap.now_ms + 100, sent_at + refresh, 100):
+        hap.step(t)
+    assert len(fleet.requests) == before, "nothing is sent before the refresh is due"
+    hap.step(sent_at + refresh)
+    refreshed = fleet.requests[before:]
+    assert [r.WhichOneof("kind") for r in refreshed] == ["human_windows"]
+    assert min(w.enter_ms for w in refreshed[0].human_windows.windows) == sent_at + refresh
 
 
 def test_a_worker_holding_a_robot_in_its_safety_stop_steps_back_instead_of_waiting():
