@@ -168,6 +168,7 @@ class FleetManager:
         self.ignored_states = 0  # robot states of unknown robots or on unknown resources
         self.latencies_us: deque[int] = deque(maxlen=LATENCIES_KEPT)  # the latest plans
         self.plans_made = 0
+        self.withdrawn_plans = 0  # queued plans whose reservations were gone (see flush)
         self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ids = itertools.count(1)
         self._event_seq = itertools.count(1)
@@ -548,8 +549,30 @@ class FleetManager:
         The service publishes it at once, so that plans made for a request reach the
         simulator before the requester acknowledges the tick.
         """
+        self._withdraw_unreserved()
         out, self._out = self._out, Outbox()
         return out
+
+    def _withdraw_unreserved(self) -> None:
+        """The invariant behind every published plan: the table holds its reservations. A
+        queued plan whose steps the table no longer holds for its robot (released later in
+        the same cycle) is replaced by a stop, logged and counted in ``withdrawn_plans``."""
+        for plan in list(self._out.plans):
+            held = self.table.plans.get(plan.robot_id)
+            if held is not None and [(s.resource, s.enter_ms) for s in held.steps] == [
+                (s.resource, s.enter_ms) for s in plan.steps
+            ]:
+                continue
+            self.withdrawn_plans += 1
+            log.warning(
+                "plan withdrawn: its reservations are gone",
+                extra={"robot": plan.robot_id, "plan": plan.plan_id},
+            )
+            view = self.robots.get(plan.robot_id)
+            if view is None:
+                self._out.plans.remove(plan)
+            else:
+                self._drop_plan(view, "its reservations are gone")
 
     def _queue_plan(self, plan: pb.TimedPlan) -> None:
         """Queue ``plan``; it supersedes what this outbox already holds for its robot.
@@ -856,6 +879,19 @@ class FleetManager:
         if view.resource:
             self._hold_place(view, view.resource)
 
+    def _drop_plan(self, view: RobotView, reason: str) -> None:
+        """A robot whose reservations were released to make room, and which is not planned
+        again now: stop it where it stands (its plan, applied or queued this cycle, has no
+        reservations any more; another robot may be planned through them) and plan it again
+        next cycle. Found in the experiment: a robot released at the depth where a cascade
+        of holds stops replanning drove on along a plan queued a moment before, unreserved,
+        into a robot planned through it."""
+        view.mode = "failed"
+        view.evading = False
+        view.retry_at_ms = self.now_ms
+        self._queue_stop(view.id, pb.ROBOT_COMMAND_KIND_STOP, f"no plan: {reason}")
+        view.plan_id = ""
+
     def _interrupt(self, view: RobotView) -> None:
         view.mode = "interrupted"
         view.evading = False  # planned again as an interrupted robot (see _progress)
@@ -906,7 +942,9 @@ class FleetManager:
                     with contextlib.suppress(ReservationConflict):
                         self.table.reserve(old)
             return
-        if self._holding > 2:  # a cascade: the others' retries will sort it out
+        if self._holding > 2:  # a cascade: stop the others; they are planned next cycle
+            for owner in sorted(victims):
+                self._drop_plan(self.robots[owner], f"released for {view.id} at {resource}")
             return
         self._holding += 1
         try:

@@ -88,6 +88,7 @@ class FleetLoop:
             "plans": manager.plans_made,
             "ticks_skipped": self.participant.skipped,
             "ignored_states": manager.ignored_states,
+            "withdrawn_plans": manager.withdrawn_plans,
         }
 
     def run(self) -> int:

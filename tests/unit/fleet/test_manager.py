@@ -289,3 +289,51 @@ def test_the_rack_nodes_follow_the_racks_as_robots_carry_them(layout):
     run.until(400_000)
     assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
     assert run.fleet._occupied_rack_nodes() == frozenset(run.world.rack_at)
+
+
+def _fetching_run(layout) -> tuple[Run, str]:
+    orders = [OrderSpec(at_s=0.5, id="o1", rack="R001")]
+    run = Run(layout, few_robots(orders, robots=2))
+    while run.codes("o1")[-1:] != [S.ORDER_STATUS_CODE_FETCHING]:
+        run.until(run.world.t_ms + 100)
+    return run, run.fleet.jobs["o1"].robot
+
+
+def _finish(run: Run) -> None:
+    run.until(run.world.t_ms + 300_000)
+    assert run.rejected == 0
+    assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
+    assert run.world.counters.collisions == 0
+
+
+def test_a_plan_whose_reservations_go_before_it_is_published_is_replaced_by_a_stop(layout):
+    run, robot = _fetching_run(layout)
+    fleet = run.fleet
+    view = fleet.robots[robot]
+    fleet._plan_current(view, fleet.jobs[view.job], pb.REPLAN_CAUSE_DELAY)  # queued...
+    assert [p.robot_id for p in fleet._out.plans] == [robot]
+    fleet.table.release(robot)  # ...and its reservations given up later in the same cycle
+    out = fleet.flush()
+    assert out.plans == [], "a plan the table does not hold is never published"
+    assert [(c.robot_id, c.kind) for c in out.commands] == [(robot, pb.ROBOT_COMMAND_KIND_STOP)]
+    assert fleet.withdrawn_plans == 1 and view.mode == "failed"
+    for command in out.commands:
+        run.world.apply_command(command)
+    _finish(run)  # planned again next cycle
+
+
+def test_robots_released_deep_in_a_cascade_of_holds_are_stopped(layout):
+    """Found in the experiment: a robot released where the cascade stops replanning drove on
+    along a plan queued a moment before, without reservations, into a robot planned there."""
+    run, robot = _fetching_run(layout)
+    fleet = run.fleet
+    view = fleet.robots[robot]
+    ahead = [s.resource for s in fleet.table.plans[robot].steps if "|" not in s.resource][2]
+    other = next(v for v in fleet.robots.values() if v.id != robot)
+    fleet._holding = 3  # as deep as the cascade goes
+    fleet._hold_place(other, ahead)  # the other robot holds a node on this one's way
+    fleet._holding = 0
+    assert robot not in fleet.table.plans, "released to make room"
+    out = fleet.flush()
+    assert (robot, pb.ROBOT_COMMAND_KIND_STOP) in [(c.robot_id, c.kind) for c in out.commands]
+    assert all(p.robot_id != robot for p in out.plans) and view.mode == "failed"
