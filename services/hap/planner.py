@@ -726,12 +726,21 @@ class HumanAwarePlanner:
             track.windows_at_ms = self.now_ms
 
     def _hold_spot(self, track: HumanTrack) -> None:
-        """A worker told to wait or to stop keeps region 2 around where they stand for the
-        horizon (refreshed while they wait), so robots released or replanned meanwhile go round
-        them. Without it a failed evasion had taken the worker's windows with it, and the
-        released robots drove up to the waiting worker: "waiting / moving" was 13 of a run's
-        encounters with three workers (NHIR, docs/experiment at ea75cc2)."""
-        windows = self._windows(track, [])
+        """A worker told to wait or to stop keeps the robot resources within safety region 1
+        (plus :data:`SAFETY_RELEASE_MARGIN_M`) of where they stand for the horizon (refreshed
+        while they wait), so robots released or replanned meanwhile go round them. Without it
+        a failed evasion had taken the worker's windows with it, and the released robots drove
+        up to the waiting worker: "waiting / moving" was 13 of a run's encounters with three
+        workers (NHIR, docs/experiment at ea75cc2). Region 1, not 2 as for a worker who
+        stands while following a plan: a robot standing in region 2 (the one the worker
+        waits for, often) could not plan its way out of a held region 2, so it stood there,
+        and every retry's evasion failed for it: a worker waited 630 s of a 750 s run."""
+        radius = self.layout.safety.region1 + SAFETY_RELEASE_MARGIN_M
+        start, end = self.now_ms, self.now_ms + self.config.horizon_ms
+        windows = [
+            pb.PlanStep(resource=r, enter_ms=start, exit_ms=end)
+            for r in sorted(self.geometry.resources_near(track.x, track.y, radius))
+        ]
         request = pb.HumanWindows(human_id=track.id, windows=windows)
         self._call(pb.FleetRequest(human_windows=request))
         track.windows_at_ms = self.now_ms  # tried: a fleet that does not answer is retried later

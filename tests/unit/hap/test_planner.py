@@ -8,6 +8,7 @@ from services.common.layout import Lane, Layout, Node, NodeKind, Rack, Station, 
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet.manager import FleetManager
 from services.hap.planner import (
+    SAFETY_RELEASE_MARGIN_M,
     HapConfig,
     HumanAwarePlanner,
     HumanGeometry,
@@ -292,16 +293,17 @@ def test_a_worker_told_to_wait_keeps_their_spot_before_the_robots_are_released()
     # A failed evasion takes the worker's windows with it: without new ones, the released
     # robots were planned straight through where the worker stands ("waiting / moving").
     fleet = ScriptedFleet(evade_ok=False)
-    # The walkway 1.5 m from the robots' corridor: a0 and a1 are within the worker's region 2.
-    hap, _instructions = _corridor_worker(fleet, (5.0, 1.5), target="h9", human_y=1.5)
+    # The walkway 1.1 m from the robots' corridor: a0 is within the worker's region 1.
+    hap, _instructions = _corridor_worker(fleet, (5.0, 1.1), target="h9", human_y=1.1)
     kinds = [r.WhichOneof("kind") for r in fleet.requests]
     held = kinds.index("human_windows", kinds.index("evade"))
     assert held < len(kinds) - 1 and kinds[-1] == "replan", kinds
     windows = fleet.requests[held].human_windows
     assert windows.human_id == "w1" and windows.windows
-    here = hap.geometry.resources_near(0.0, 1.5)
-    assert "a0" in here
-    assert {w.resource for w in windows.windows} == set(here), "region 2 around the worker"
+    region1 = hap.layout.safety.region1 + SAFETY_RELEASE_MARGIN_M
+    here = hap.geometry.resources_near(0.0, 1.1, region1)
+    assert "a0" in here and "a1" not in here, "a0 is 1.1 m away, a1 1.5 m"
+    assert {w.resource for w in windows.windows} == set(here), "region 1 around the worker"
     horizon = hap.config.horizon_ms
     assert all(w.exit_ms - w.enter_ms == horizon for w in windows.windows), "the whole horizon"
 
@@ -309,7 +311,7 @@ def test_a_worker_told_to_wait_keeps_their_spot_before_the_robots_are_released()
 def test_a_waiting_worker_keeps_their_spot_until_the_retry():
     fleet = ScriptedFleet(evade_ok=False)
     config = HapConfig(mode="phir", refresh_ms=1_000)  # the first retry comes after 3 s
-    hap, _instructions = _corridor_worker(fleet, (5.0, 1.5), "h9", human_y=1.5, config=config)
+    hap, _instructions = _corridor_worker(fleet, (5.0, 1.1), "h9", human_y=1.1, config=config)
     track = hap.humans["w1"]
     assert track.phase == "waiting"
     sent_at, refresh = track.windows_at_ms, config.refresh_ms
