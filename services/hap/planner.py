@@ -734,12 +734,16 @@ class HumanAwarePlanner:
         workers (NHIR, docs/experiment at ea75cc2). Region 1, not 2 as for a worker who
         stands while following a plan: a robot standing in region 2 (the one the worker
         waits for, often) could not plan its way out of a held region 2, so it stood there,
-        and every retry's evasion failed for it: a worker waited 630 s of a 750 s run."""
+        and every retry's evasion failed for it: a worker waited 630 s of a 750 s run. For
+        the same reason the resources robots stand on are left out: such a robot can still
+        drive away (not towards the worker: the rest is held)."""
         radius = self.layout.safety.region1 + SAFETY_RELEASE_MARGIN_M
         start, end = self.now_ms, self.now_ms + self.config.horizon_ms
+        taken = {r.node for r in self.robots.values()}
         windows = [
             pb.PlanStep(resource=r, enter_ms=start, exit_ms=end)
             for r in sorted(self.geometry.resources_near(track.x, track.y, radius))
+            if r not in taken
         ]
         request = pb.HumanWindows(human_id=track.id, windows=windows)
         self._call(pb.FleetRequest(human_windows=request))

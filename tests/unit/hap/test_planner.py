@@ -308,6 +308,19 @@ def test_a_worker_told_to_wait_keeps_their_spot_before_the_robots_are_released()
     assert all(w.exit_ms - w.enter_ms == horizon for w in windows.windows), "the whole horizon"
 
 
+def test_a_waiting_worker_does_not_hold_the_place_a_robot_stands_on():
+    # Held, it would trap the robot there: it could not plan its way out, and every evasion
+    # failed for it while the worker waited for it to go.
+    fleet = ScriptedFleet(evade_ok=False)
+    hap, _instructions = _corridor_worker(fleet, (5.0, 1.1), target="h9", human_y=1.1)
+    track = hap.humans["w1"]
+    robot = hap.robots["r1"]
+    robot.pose.x, robot.pose.y, robot.node = 0.0, 0.0, "a0"  # a0: within the held spot
+    hap._hold_spot(track)
+    held = {w.resource for w in fleet.requests[-1].human_windows.windows}
+    assert "a0" not in held and "a0|a1" in held
+
+
 def test_a_waiting_worker_keeps_their_spot_until_the_retry():
     fleet = ScriptedFleet(evade_ok=False)
     config = HapConfig(mode="phir", refresh_ms=1_000)  # the first retry comes after 3 s
