@@ -735,11 +735,14 @@ class HumanAwarePlanner:
         stands while following a plan: a robot standing in region 2 (the one the worker
         waits for, often) could not plan its way out of a held region 2, so it stood there,
         and every retry's evasion failed for it: a worker waited 630 s of a 750 s run. For
-        the same reason the resources robots stand on are left out: such a robot can still
-        drive away (not towards the worker: the rest is held)."""
+        the same reason the resources robots stand on are left out, and the node a robot on
+        a lane drives towards (it cannot turn back on the lane): such a robot can still
+        drive away (found: a robot 1.0 m from a waiting worker, heading for a held node,
+        stood without a plan for 500 s, and the worker waited for it)."""
         radius = self.layout.safety.region1 + SAFETY_RELEASE_MARGIN_M
         start, end = self.now_ms, self.now_ms + self.config.horizon_ms
         taken = {r.node for r in self.robots.values()}
+        taken |= {r.heading_to for r in self.robots.values() if r.heading_to}
         windows = [
             pb.PlanStep(resource=r, enter_ms=start, exit_ms=end)
             for r in sorted(self.geometry.resources_near(track.x, track.y, radius))

@@ -319,6 +319,11 @@ def test_a_waiting_worker_does_not_hold_the_place_a_robot_stands_on():
     hap._hold_spot(track)
     held = {w.resource for w in fleet.requests[-1].human_windows.windows}
     assert "a0" not in held and "a0|a1" in held
+    # On the lane towards a0 it cannot turn back: a0 stays free, the lane it is on too.
+    robot.pose.x, robot.node, robot.heading_to = 0.5, "a0|a1", "a0"
+    hap._hold_spot(track)
+    held = {w.resource for w in fleet.requests[-1].human_windows.windows}
+    assert "a0" not in held and "a0|a1" not in held
 
 
 def test_a_waiting_worker_keeps_their_spot_until_the_retry():
