@@ -8,9 +8,9 @@ for a new rack asks for a new one: the fleet manager's memory grows without boun
 cycle stalls. :class:`FastMotionModel` answers the same question (same lanes, same lengths,
 same "nodes that can reach the goal" keys) with scipy's compiled Dijkstra and keeps only the
 ``kept`` most recently used tables, each a :class:`DistanceTable`: one array of floats over
-the graph's nodes rather than a dict (about 0.44 MB instead of 2.8 MB on that layout, so
-that the bound is small as well as finite: 64 dict tables had grown the fleet's memory by
-180 MB).
+the graph's nodes rather than a dict (0.47 MB instead of 3.2 MB on that layout, measured by
+``benchmarks/distance_tables.py``, so that the bound is small as well as finite: 64 dict
+tables had grown the fleet's memory by 180 MB). A lookup costs about twice a dict's.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from services.common.resources import ResourceGraph
 from services.fleet.planner import MotionModel
 
 DISTANCE_TABLES_KEPT = 128
-"""Goal-distance tables kept (least recently used first out): about 56 MB on a 55k-node
+"""Goal-distance tables kept (least recently used first out): about 60 MB on a 55k-node
 layout, all of them on the shipped one."""
 
 

@@ -16,8 +16,9 @@ Planning for a worker (the paper's procedure, with its open points resolved):
    plan every interrupted robot around the worker's velocity windows (hard blocks).
 3. Not found: the **evasive manoeuvre**. Plan the worker ignoring robots and ask the fleet
    to move every robot in the way to the node nearest its goal off the worker's windows, all
-   or nothing. Done: give the worker the path. Failed: tell the worker to wait, release the
-   robots, retry after ``retry_ms``.
+   or nothing. Done: give the worker the path. Failed: tell the worker to wait, hold their
+   spot (safety region 1 around them, see :meth:`HumanAwarePlanner._hold_spot`), release the
+   robots, retry after a back-off. A worker stopped after a deviation holds their spot too.
 
 **Velocity windows** (:func:`velocity_windows`): every robot resource within safety region 2
 of a point of the worker's path is blocked from when the worker could first be near it
