@@ -17,7 +17,10 @@ With ``AISLE_PROFILE_DIR`` set in the environment, the service's main thread run
 ``AISLE_TRACEMALLOC_DIR`` set, :mod:`tracemalloc` traces the service's allocations and a
 snapshot ``<dir>/<service>-<pid>-<n>.snap`` is written every ``AISLE_TRACEMALLOC_EVERY_S``
 wall seconds (default 60) and when it stops: compare two with
-``tracemalloc.Snapshot.load(...).compare_to(...)`` to find what grows in a soak.
+``tracemalloc.Snapshot.load(...).compare_to(...)`` to find what grows in a soak. Tracing
+starts ``AISLE_TRACEMALLOC_AFTER_S`` wall seconds after the service is ready (default 0): on
+a large map, tracing the start-up (loading the layout) slows it several times over, and
+what grows later is what a soak looks for.
 """
 
 from __future__ import annotations
@@ -52,10 +55,16 @@ def _start_tracemalloc(name: str, stopping: threading.Event) -> threading.Thread
     if not folder:
         return None
     every_s = float(os.environ.get("AISLE_TRACEMALLOC_EVERY_S", "60"))
+    after_s = float(os.environ.get("AISLE_TRACEMALLOC_AFTER_S", "0"))
     os.makedirs(folder, exist_ok=True)
-    tracemalloc.start(8)
+    if after_s <= 0:
+        tracemalloc.start(8)
 
     def write_snapshots() -> None:
+        if after_s > 0:
+            if stopping.wait(after_s):
+                return
+            tracemalloc.start(8)
         count = 0
         while True:
             done = stopping.wait(every_s)

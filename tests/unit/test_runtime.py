@@ -32,3 +32,39 @@ def test_snapshots_are_written_periodically_and_at_the_stop(monkeypatch, tmp_pat
     last = tracemalloc.Snapshot.load(str(snapshots[-1]))
     assert sum(stat.size for stat in last.statistics("filename")) >= 100_000
     assert kept
+
+
+def test_tracing_can_start_after_the_start_up(monkeypatch, tmp_path):
+    monkeypatch.setenv("AISLE_TRACEMALLOC_DIR", str(tmp_path))
+    monkeypatch.setenv("AISLE_TRACEMALLOC_EVERY_S", "0.05")
+    monkeypatch.setenv("AISLE_TRACEMALLOC_AFTER_S", "0.3")
+    stopping = threading.Event()
+    try:
+        thread = _start_tracemalloc("fleet", stopping)
+        assert thread is not None
+        assert not tracemalloc.is_tracing(), "not during the start-up"
+        for _ in range(100):
+            if tracemalloc.is_tracing():
+                break
+            threading.Event().wait(0.05)
+        assert tracemalloc.is_tracing()
+        threading.Event().wait(0.1)
+        stopping.set()
+        thread.join(timeout=10)
+        assert not thread.is_alive()
+    finally:
+        tracemalloc.stop()
+    assert list(tmp_path.glob("fleet-*.snap"))
+
+
+def test_a_service_stopped_during_the_delay_writes_nothing(monkeypatch, tmp_path):
+    monkeypatch.setenv("AISLE_TRACEMALLOC_DIR", str(tmp_path))
+    monkeypatch.setenv("AISLE_TRACEMALLOC_AFTER_S", "60")
+    stopping = threading.Event()
+    thread = _start_tracemalloc("fleet", stopping)
+    assert thread is not None
+    stopping.set()
+    thread.join(timeout=10)
+    assert not thread.is_alive()
+    assert not tracemalloc.is_tracing()
+    assert not list(tmp_path.glob("fleet-*.snap"))
