@@ -507,7 +507,7 @@ class FleetManager:
             start_ms=request.start_ms,
             goal_hold_ms=self.config.goal_hold_ms,
             carrying=request.carrying,
-            loaded_forbidden=request.loaded_forbidden - {refuge},
+            loaded_forbidden=request.loaded_forbidden,
             max_expansions=self.config.plan_expansions // 4,
         )
 
@@ -777,7 +777,7 @@ class FleetManager:
             goal_action=action,
             goal_hold_ms=hold,
             carrying=carrying,
-            loaded_forbidden=forbidden - {goal},
+            loaded_forbidden=forbidden,
             max_expansions=self.config.plan_expansions,
         )
 

@@ -154,7 +154,10 @@ class PlanRequest:
     ``start_action`` (LIFT / SET_DOWN) is done on the start node before leaving; ``goal_action``
     on the goal, which is then held ``goal_hold_ms`` more (None: the configured default).
     ``carrying``: the robot is loaded while it moves, so it may not enter ``loaded_forbidden``
-    (the nodes holding racks; the start node is exempt). ``avoid``: resources never to use.
+    (the nodes holding racks; the start and goal nodes are exempt, so one set serves every
+    loaded robot: on the MovingAI map it holds 16,000 nodes, and a copy per request kept in
+    every loaded robot's plan was megabytes per hundred robots). ``avoid``: resources never to
+    use (the start node is exempt).
     ``blocks``: extra hard blocks for this search; ``slow``: extra slow zones (region 3).
     ``ignore_owners``: owners whose intervals do not bind this robot (its own region-2 block).
     ``max_expansions`` / ``deadline_s``: search budget (states expanded / wall-clock seconds).
@@ -559,6 +562,7 @@ class Query:
     goal_dwell_ms: int
     heading_to: str | None = None
     avoid: frozenset[str] = frozenset()
+    exempt: frozenset[str] = frozenset()  # nodes of ``avoid`` that may be entered all the same
     max_expansions: int = 100_000
     deadline: float | None = None
     slack_ms: int = 0
@@ -665,7 +669,7 @@ def ftw_astar(
     rate = lane_times.ms_per_m
     slowed, windows = source.slowed, source.get
     adjacency = model.adjacency(lane_times)
-    avoid, goal, dwell = query.avoid, query.goal, query.goal_dwell_ms
+    avoid, exempt, goal, dwell = query.avoid, query.exempt, query.goal, query.goal_dwell_ms
     owner, max_expansions, deadline = query.owner, query.max_expansions, query.deadline
     first_moves: tuple[_Move, ...] | None = None
     if query.heading_to is None:
@@ -721,7 +725,9 @@ def ftw_astar(
         moves = adjacency[node] if node else first_moves
         for nxt, lane, options, single in moves:  # type: ignore[union-attr]
             d_next = dist.get(nxt)
-            if d_next is None or (avoid and (nxt in avoid or lane in avoid)):
+            if d_next is None or (
+                avoid and ((nxt in avoid and nxt not in exempt) or lane in avoid)
+            ):
                 continue
             found = plain.get(nxt)
             if found is None:
@@ -1122,7 +1128,7 @@ class ReservationTable:
         """The reservation-free timing of ``query`` shifted to start at 0 (cached per request
         shape): its travel time, the timing and the shifted query."""
         key = (query.start, query.heading_to, query.goal, query.ready_ms - query.start_ms)
-        key += (query.goal_dwell_ms, query.avoid)
+        key += (query.goal_dwell_ms, query.avoid, query.exempt)
         found = self._free.get(key)
         if found is not None:
             self._free.move_to_end(key)
@@ -1167,9 +1173,12 @@ class ReservationTable:
         hold = request.goal_hold_ms
         if hold is None:
             hold = self.config.default_goal_hold_ms
-        avoid = request.avoid | request.loaded_forbidden if request.carrying else request.avoid
-        if request.start in avoid:
-            avoid = avoid - {request.start}
+        # The avoided sets are referenced, not copied (see PlanRequest): exemptions go apart.
+        avoid, exempt = request.avoid, frozenset({request.start})
+        if request.carrying and request.loaded_forbidden:
+            avoid = request.loaded_forbidden | avoid if avoid else request.loaded_forbidden
+            if request.goal not in request.avoid:
+                exempt = frozenset({request.start, request.goal})
         if request.deadline_s is not None:
             own = time.perf_counter() + request.deadline_s
             deadline = own if deadline is None else min(deadline, own)
@@ -1182,6 +1191,7 @@ class ReservationTable:
             goal_dwell_ms=self._action_time(request.goal_action) + hold,
             heading_to=request.heading_to,
             avoid=frozenset(avoid),
+            exempt=exempt,
             max_expansions=request.max_expansions or self.config.max_expansions,
             deadline=deadline,
             slack_ms=self.config.slack_tolerance_ms,

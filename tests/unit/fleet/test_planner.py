@@ -682,6 +682,23 @@ def test_a_loaded_robot_keeps_off_rack_nodes_an_unloaded_one_drives_under():
     assert "g2_1" not in start_on_rack.nodes
 
 
+def test_a_loaded_robot_may_end_on_a_forbidden_goal_and_the_set_is_shared_not_copied():
+    layout = grid(4, 3, racks={"R1": "g1_1", "R2": "g2_1"})
+    table = ReservationTable(ResourceGraph.from_layout(layout))
+    racks = frozenset({"g1_1", "g2_1", "g3_1"})
+    request = PlanRequest("r1", "g0_1", "g3_1", 0, carrying=True, loaded_forbidden=racks)
+    plan = table.plan(request)
+    assert plan.nodes[-1] == "g3_1"
+    assert not {"g1_1", "g2_1"} & set(plan.nodes)
+    query = table.query(request)
+    assert query.avoid is racks, "one set for every loaded robot, not a copy per request"
+    assert query.exempt == {"g0_1", "g3_1"}
+    avoided = PlanRequest(
+        "r1", "g0_1", "g3_1", 0, carrying=True, loaded_forbidden=racks, avoid=frozenset({"g3_1"})
+    )
+    assert "g3_1" not in table.query(avoided).exempt, "an avoided goal stays avoided"
+
+
 def test_a_slow_zone_makes_the_robot_crawl_through_it_only_while_it_lasts():
     table = corridor_table()
     zone = ["a3|a4", "a4", "a4|a5"]
