@@ -149,6 +149,7 @@ class FleetManager:
             self.graph, slow_speed=planner.slow_speed, quantum_ms=planner.time_quantum_ms
         )
         self.table = ReservationTable(self.graph, planner, model=self.model)
+        self.model.prepare((*planner.route_speeds, None))  # None: stop-and-go (timed_route)
         self.robots: dict[str, RobotView] = {}
         self.jobs: dict[str, Job] = {}  # every order known: the active and the finished kept
         self._active: dict[str, Job] = {}  # open, or finished but still held by a robot

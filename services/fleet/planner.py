@@ -344,11 +344,18 @@ class MotionModel:
         if found is None:
             if speed_factor is not None and not 0 < speed_factor <= 1:
                 raise ValueError(f"speed_factor must be in (0, 1], got {speed_factor}")
-            options = {
-                lane: self._options(speed_factor, length) for lane, length in self.lengths.items()
-            }
+            # One options tuple per lane length, shared by the lanes of that length (on a grid
+            # map nearly all lanes): the tables of every speed are kept, 55k nodes each.
+            by_length: dict[float, tuple[tuple[int, bool], ...]] = {}
+            singles: dict[float, tuple[tuple[int, bool], ...]] = {}
+            options, single = {}, {}
+            for lane, length in self.lengths.items():
+                found_options = by_length.get(length)
+                if found_options is None:
+                    found_options = by_length[length] = self._options(speed_factor, length)
+                    singles[length] = ((found_options[0][0], False),)
+                options[lane], single[lane] = found_options, singles[length]
             rate = min((options[lane][0][0] / self.lengths[lane] for lane in options), default=0)
-            single = {lane: ((choices[0][0], False),) for lane, choices in options.items()}
             found = LaneTimes(speed_factor, options, rate, single)
             self._lane_times[speed_factor] = found
         return found
@@ -366,6 +373,13 @@ class MotionModel:
             if self._lane_times.get(lane_times.speed_factor) is lane_times:
                 self._adjacency[lane_times.speed_factor] = found
         return found
+
+    def prepare(self, speed_factors: Iterable[float | None]) -> None:
+        """Build the lane times and adjacency of these route speeds now rather than at their
+        first search: a long-running fleet then holds them from the start (on the MovingAI
+        map, 21 MB and 0.3 s each; built lazily, they showed as memory growing mid-run)."""
+        for factor in speed_factors:
+            self.adjacency(self.lane_times(factor))
 
     def _options(self, speed_factor: float | None, length: float) -> tuple[tuple[int, bool], ...]:
         limits, slow = self.limits, self.slow_speed

@@ -337,3 +337,10 @@ def test_robots_released_deep_in_a_cascade_of_holds_are_stopped(layout):
     out = fleet.flush()
     assert (robot, pb.ROBOT_COMMAND_KIND_STOP) in [(c.robot_id, c.kind) for c in out.commands]
     assert all(p.robot_id != robot for p in out.plans) and view.mode == "failed"
+
+
+def test_the_fleet_builds_every_route_speeds_tables_at_start(layout):
+    """So that its memory does not step up mid-run when a speed is first searched."""
+    manager = FleetManager(layout)
+    speeds = (*manager.config.planner.route_speeds, None)
+    assert set(manager.model._adjacency) == set(speeds)

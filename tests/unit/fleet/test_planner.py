@@ -924,3 +924,25 @@ def test_the_free_timing_cache_also_bounds_the_avoided_nodes_it_holds(monkeypatc
         assert table._free_nodes == sum(len(entry[2].avoid) for entry in table._free.values())
         assert table._free_nodes <= 5
     assert [key[2] for key in table._free] == ["a3", "a4"]
+
+
+def test_lanes_of_one_length_share_their_lane_options_at_every_speed():
+    """Interned per length: each speed's tables were 60 MB on the MovingAI map, now 21."""
+    model = MotionModel(ResourceGraph.from_layout(grid(4, 3)))
+    for factor in (0.8, 0.55, None):
+        lane_times = model.lane_times(factor)
+        by_length = defaultdict(set)
+        for lane, length in model.lengths.items():
+            by_length[round(length, 9)].add(id(lane_times.options[lane]))
+            assert lane_times.single[lane] == ((lane_times.options[lane][0][0], False),)
+        assert all(len(ids) == 1 for ids in by_length.values())
+
+
+def test_prepare_builds_the_route_tables_a_search_would_build_on_first_use():
+    model = MotionModel(ResourceGraph.from_layout(grid(4, 3)))
+    model.prepare((0.8, None))
+    built = model.lane_times(0.8)
+    assert model.adjacency(built) is model.adjacency(model.lane_times(0.8))
+    assert model.lane_times(None) is model.lane_times(None)
+    fresh = MotionModel(ResourceGraph.from_layout(grid(4, 3)))
+    assert model.adjacency(built) == fresh.adjacency(fresh.lane_times(0.8))
