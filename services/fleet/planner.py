@@ -576,7 +576,7 @@ class Query:
     goal_dwell_ms: int
     heading_to: str | None = None
     avoid: frozenset[str] = frozenset()
-    exempt: frozenset[str] = frozenset()  # nodes of ``avoid`` that may be entered all the same
+    exempt: frozenset[str] = frozenset()  # resources of ``avoid`` usable all the same
     max_expansions: int = 100_000
     deadline: float | None = None
     slack_ms: int = 0
@@ -740,7 +740,8 @@ def ftw_astar(
         for nxt, lane, options, single in moves:  # type: ignore[union-attr]
             d_next = dist.get(nxt)
             if d_next is None or (
-                avoid and ((nxt in avoid and nxt not in exempt) or lane in avoid)
+                avoid
+                and ((nxt in avoid and nxt not in exempt) or (lane in avoid and lane not in exempt))
             ):
                 continue
             found = plain.get(nxt)

@@ -946,3 +946,15 @@ def test_prepare_builds_the_route_tables_a_search_would_build_on_first_use():
     assert model.lane_times(None) is model.lane_times(None)
     fresh = MotionModel(ResourceGraph.from_layout(grid(4, 3)))
     assert model.adjacency(built) == fresh.adjacency(fresh.lane_times(0.8))
+
+
+def test_the_start_is_exempt_from_avoid_on_a_node_and_on_a_lane():
+    table = corridor_table()
+    on_lane = table.plan(
+        PlanRequest("r1", "a0|a1", "a4", 1000, heading_to="a1", avoid=frozenset({"a0|a1"}))
+    )
+    assert on_lane.nodes[-1] == "a4"
+    on_node = table.plan(PlanRequest("r1", "a1", "a4", 1000, avoid=frozenset({"a1"})))
+    assert on_node.nodes[0] == "a1" and on_node.nodes[-1] == "a4"
+    with pytest.raises(NoPlan):
+        table.plan(PlanRequest("r1", "a1", "a4", 1000, avoid=frozenset({"a2|a3"})))
