@@ -496,8 +496,8 @@ class FleetManager:
         :data:`_EVASION_CANDIDATES` in all. Nearest to the goal alone, a robot
         whose goal lay beyond the worker's path was offered only refuges it could not reach
         before the worker came, and a way back was never tried: "evasion failed" was the
-        instruction before 83-87 % of the time workers waited (NHIR and PHIR, one worker,
-        the first 3-4 runs of the experiment at 10b7b13)."""
+        instruction before 90-97 % of the time workers waited (NHIR and PHIR, one and three
+        workers, the 80-run experiment at 10b7b13)."""
         loaded = bool(view.carried_rack)
         usable = [
             n for n in self.layout.nodes if n not in near and not (loaded and n in self.rack_at)
