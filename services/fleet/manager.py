@@ -32,10 +32,8 @@ Choices where the notes leave room:
 from __future__ import annotations
 
 import contextlib
-import heapq
 import itertools
 import logging
-import math
 import time
 from collections import deque
 from collections.abc import Iterable, Mapping
@@ -470,7 +468,17 @@ class FleetManager:
         request = self._request(view, self.jobs.get(view.job))
         if request is None:
             return False
-        for goal in self._refuges(view, request, near):
+        distances = self._distances_to(request.goal)
+        candidates = sorted(
+            (
+                n
+                for n in self.layout.nodes
+                if (n not in near and n not in self.rack_at)
+                or (n not in near and not view.carried_rack)
+            ),
+            key=lambda n: (distances.get(n, float("inf")), n),
+        )
+        for goal in candidates[:_EVASION_CANDIDATES]:
             try:
                 plan = self.table.submit(
                     self._refuge_request(request, goal), now_ms=self.now_ms, repair=False
@@ -488,35 +496,6 @@ class FleetManager:
             )
             return True
         return False
-
-    def _refuges(self, view: RobotView, request: PlanRequest, near: set[str]) -> list[str]:
-        """Where an evading robot may wait, in the order tried: the nodes clear of ``near``
-        (and, for a loaded robot, of racks) nearest to its goal and nearest to where it is
-        (by driving distance to it: the same on two-way lanes), alternately,
-        :data:`_EVASION_CANDIDATES` in all. Nearest to the goal alone, a robot
-        whose goal lay beyond the worker's path was offered only refuges it could not reach
-        before the worker came, and a way back was never tried: "evasion failed" was the
-        instruction before 90-97 % of the time workers waited (NHIR and PHIR, one and three
-        workers, the 80-run experiment at 10b7b13)."""
-        loaded = bool(view.carried_rack)
-        usable = [
-            n for n in self.layout.nodes if n not in near and not (loaded and n in self.rack_at)
-        ]
-        here = request.heading_to or request.start
-        orders = []
-        for target in (request.goal, here):
-            distances = self._distances_to(target)
-            orders.append(
-                heapq.nsmallest(
-                    _EVASION_CANDIDATES, usable, key=lambda n: (distances.get(n, math.inf), n)
-                )
-            )
-        refuges: list[str] = []
-        for pair in itertools.zip_longest(*orders):
-            for node in pair:
-                if node is not None and node not in refuges:
-                    refuges.append(node)
-        return refuges[:_EVASION_CANDIDATES]
 
     def _refuge_request(self, request: PlanRequest, refuge: str) -> PlanRequest:
         """``request`` (a robot's job phase from where it is) sent to ``refuge`` instead, to

@@ -233,24 +233,3 @@ def test_unknown_things_get_an_explicit_failure():
     reply = request(fleet, world, replan=pb.ReplanRobots(robot_ids=["nobody"]))
     assert not reply.ok and "nobody" in reply.error
     assert not fleet.handle(pb.FleetRequest(request_id="e")).ok
-
-
-def test_evasion_refuges_alternate_nearest_the_goal_and_nearest_the_robot(monkeypatch):
-    """r1 at a8 is on its way home (a0 or a1) past the worker's aisle a3-a6. Nearest to its
-    goal alone, every refuge tried lay past the worker (on a real layout there are dozens
-    before any on the robot's side); the nearest to where it stands is tried second."""
-    import services.fleet.manager as manager
-
-    _layout, world, fleet = setup({"r1": "a8"})
-    cycle(world, fleet, 1)
-    view = fleet.robots["r1"]
-    request_ = fleet._request(view, None)
-    aisle = {f"a{i}" for i in range(3, 7)}
-    near = aisle | {c for r in aisle for c in fleet.graph.conflicts.get(r, ())}
-    monkeypatch.setattr(manager, "_EVASION_CANDIDATES", 2)
-    goal_side, robot_side = fleet._refuges(view, request_, near)
-    assert goal_side in ("a0", "a1") and robot_side in ("a7", "a8", "a9")
-    monkeypatch.setattr(manager, "_EVASION_CANDIDATES", 12)
-    refuges = fleet._refuges(view, request_, near)
-    assert len(refuges) == len(set(refuges)), "each tried once"
-    assert not near & set(refuges)
