@@ -156,8 +156,8 @@ class PlanRequest:
     ``carrying``: the robot is loaded while it moves, so it may not enter ``loaded_forbidden``
     (the nodes holding racks; the start and goal nodes are exempt, so one set serves every
     loaded robot: on the MovingAI map it holds 16,000 nodes, and a copy per request kept in
-    every loaded robot's plan was megabytes per hundred robots). ``avoid``: resources never to
-    use (the start node is exempt).
+    every loaded robot's plan was tens of megabytes per hundred loaded robots). ``avoid``:
+    resources never to use (the start node is exempt).
     ``blocks``: extra hard blocks for this search; ``slow``: extra slow zones (region 3).
     ``ignore_owners``: owners whose intervals do not bind this robot (its own region-2 block).
     ``max_expansions`` / ``deadline_s``: search budget (states expanded / wall-clock seconds).
