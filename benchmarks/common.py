@@ -17,6 +17,8 @@ import platform
 import re
 import sys
 import time
+import tracemalloc
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -105,6 +107,18 @@ def machine_facts() -> dict[str, Any]:
         "git_commit": git_commit(),
         "argv": sys.argv,
     }
+
+
+def allocated_bytes(build: Callable[[], Any]) -> int:
+    """Bytes still allocated, as :mod:`tracemalloc` counts them, after ``build()`` returns
+    while its result is held: the memory of what it built (released afterwards)."""
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    built = build()
+    size = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    del built
+    return size
 
 
 def write_result(name: str, data: dict[str, Any]) -> Path:

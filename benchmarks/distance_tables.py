@@ -22,13 +22,13 @@ from __future__ import annotations
 import random
 import statistics
 import time
-import tracemalloc
+from functools import partial
 from typing import Any
 
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from benchmarks.common import calibrate, write_result
+from benchmarks.common import allocated_bytes, calibrate, write_result
 from benchmarks.scale import LARGE_MAP, STATIONS
 from services.common.importers import import_movingai
 from services.common.resources import ResourceGraph
@@ -56,17 +56,6 @@ def array_table(model: FastMotionModel, goal: str) -> DistanceTable:
     row = dijkstra(model._matrix, directed=True, indices=model._index[goal])
     row[model._index[goal]] = 0.0
     return DistanceTable(model._index, model._ids, row)
-
-
-def allocated_bytes(build: Any, model: FastMotionModel, goal: str) -> int:
-    """Bytes still allocated after building one table (the table's own memory)."""
-    tracemalloc.start()
-    before = tracemalloc.get_traced_memory()[0]
-    table = build(model, goal)
-    size = tracemalloc.get_traced_memory()[0] - before
-    tracemalloc.stop()
-    del table
-    return size
 
 
 def build_ms(build: Any, model: FastMotionModel, goals: list[str]) -> float:
@@ -105,8 +94,12 @@ def main() -> dict[str, Any]:
         old, new = dict_table(model, goal), array_table(model, goal)
         assert len(new) == len(old) and all(new.get(n) == d for n, d in old.items()), goal
     sizes = {
-        "dict": statistics.median(allocated_bytes(dict_table, model, g) for g in goals[:6]),
-        "array": statistics.median(allocated_bytes(array_table, model, g) for g in goals[:6]),
+        "dict": statistics.median(
+            allocated_bytes(partial(dict_table, model, g)) for g in goals[:6]
+        ),
+        "array": statistics.median(
+            allocated_bytes(partial(array_table, model, g)) for g in goals[:6]
+        ),
     }
     result: dict[str, Any] = {"map": LARGE_MAP.name, "nodes": len(nodes), "goals": GOALS}
     for name, build in (("dict", dict_table), ("array", array_table)):

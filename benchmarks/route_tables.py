@@ -21,11 +21,10 @@ from __future__ import annotations
 
 import statistics
 import time
-import tracemalloc
 from collections.abc import Callable
 from typing import Any
 
-from benchmarks.common import calibrate, write_result
+from benchmarks.common import allocated_bytes, calibrate, write_result
 from benchmarks.scale import LARGE_MAP, STATIONS
 from services.common.importers import import_movingai
 from services.common.resources import ResourceGraph
@@ -56,14 +55,9 @@ def shared_tables(model: MotionModel, factor: float | None) -> Tables:
     return lane_times.options, lane_times.single, model.adjacency(lane_times)
 
 
-def allocated_bytes(build: Callable[[MotionModel, float | None], Tables], model, factor) -> int:
-    """Bytes still allocated after building one speed's tables."""
-    tracemalloc.start()
-    before = tracemalloc.get_traced_memory()[0]
-    tables = build(model, factor)
-    size = tracemalloc.get_traced_memory()[0] - before
-    tracemalloc.stop()
-    del tables
+def tables_bytes(build: Callable[[MotionModel, float | None], Tables], model, factor) -> int:
+    """Bytes allocated for one speed's tables (the model's caches emptied afterwards)."""
+    size = allocated_bytes(lambda: build(model, factor))
     model._lane_times.clear()
     model._adjacency.clear()
     return size
@@ -97,7 +91,7 @@ def main() -> dict[str, Any]:
         assert per_lane_tables(model, factor) == shared_tables(model, factor), factor
         row: dict[str, Any] = {}
         for name, build in (("per_lane", per_lane_tables), ("shared", shared_tables)):
-            size = allocated_bytes(build, model, factor)
+            size = tables_bytes(build, model, factor)
             totals[name] += size
             row[name] = {
                 "mb": round(size / 1e6, 1),
