@@ -23,7 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from services.experiment.runner import MODES
+from services.experiment.runner import HIR_MODES, MODES, OUR_MODES
 
 TABLE_METRICS = (
     ("robot_deliveries", "robot deliveries"),
@@ -75,7 +75,23 @@ OTHER_METRICS = (
 )
 """Further measures: metric key, label and decimals."""
 
-MODE_COLOURS = {"nhir": "#8c8c8c", "shir": "#f28e2b", "phir": "#1f77b4", "phir-near": "#2ca02c"}
+MODE_COLOURS = {
+    "nhir": "#8c8c8c",
+    "shir": "#f28e2b",
+    "phir": "#1f77b4",
+    "phir-near": "#2ca02c",
+    "phir-partial": "#9467bd",
+}
+OUR_MODE_TEXT = {
+    "phir-near": "PHIR-NEAR is PHIR whose human-aware planner interrupts only the robots within "
+    "8 m of the worker or of their path (`aisle hap --interrupt near`) instead of every robot "
+    "in the warehouse.",
+    "phir-partial": "PHIR-PARTIAL is PHIR whose evasive manoeuvre is partial (`aisle hap "
+    "--evasion partial`): when some robots find no refuge, the worker is planned around them "
+    "(no node within safety region 2 of them) and the evasion is asked again for that path, "
+    "up to three times, instead of the worker waiting for every robot in the way.",
+}
+"""What each of our modes changes, for the report."""
 DECIMALS = {"encounters_per_min": 2}
 
 
@@ -209,7 +225,7 @@ def changes_table(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def ours_table(rows: list[dict[str, Any]], mode: str = "phir-near") -> list[str]:
+def ours_table(rows: list[dict[str, Any]], mode: str) -> list[str]:
     """Our improvement against PHIR on the same job sets (paired), for the metrics of
     :data:`CHANGES`; empty when the runs do not include ``mode``."""
     if mode not in modes_of(rows):
@@ -225,6 +241,26 @@ def ours_table(rows: list[dict[str, Any]], mode: str = "phir-near") -> list[str]
         lines.append(
             f"| {labels[metric]}, {humans_label(humans)} | {_percent(change)} | {len(pairs) // 2} |"
         )
+    return lines
+
+
+def ours_sections(rows: list[dict[str, Any]]) -> list[str]:
+    """One "beyond the paper" section per mode of ours in the runs: what it changes and its
+    change against PHIR on the same job sets."""
+    lines: list[str] = []
+    for mode in OUR_MODES:
+        table = ours_table(rows, mode)
+        if not table:
+            continue
+        lines += [
+            f"## Beyond the paper: {mode.upper()}",
+            "",
+            f"{OUR_MODE_TEXT[mode]} Relative change of the means against PHIR, on the same "
+            "job sets.",
+            "",
+            *table,
+            "",
+        ]
     return lines
 
 
@@ -354,11 +390,7 @@ def _setup_lines(rows: list[dict[str, Any]], config: dict[str, Any]) -> list[str
             f"not comparable with the paper's {PAPER_DURATION_S:g} s runs (the rates are)."
         )
     no_hir = sorted(
-        {
-            r["mode"]
-            for r in rows
-            if r["mode"] in ("shir", "phir", "phir-near") and not r.get("hir_service")
-        }
+        {r["mode"] for r in rows if r["mode"] in HIR_MODES and not r.get("hir_service")}
     )
     if no_hir:
         lines.append(
@@ -394,21 +426,7 @@ def render_markdown(rows: list[dict[str, Any]], config: dict[str, Any] | None = 
         "",
         *changes_table(rows),
         "",
-        *(
-            [
-                "## Beyond the paper: PHIR-NEAR",
-                "",
-                "PHIR-NEAR is PHIR whose human-aware planner interrupts only the robots within "
-                "8 m of the worker or of their path (`aisle hap --interrupt near`) instead of "
-                "every robot in the warehouse. Relative change of the means against PHIR, on "
-                "the same job sets.",
-                "",
-                *ours_table(rows),
-                "",
-            ]
-            if ours_table(rows)
-            else []
-        ),
+        *ours_sections(rows),
         "## Safety",
         "",
         *safety_section(rows),

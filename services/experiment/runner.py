@@ -39,24 +39,30 @@ from services.common.net import free_port, wait_for_port
 
 PAPER_MODES = ("nhir", "shir", "phir")
 """The paper's modes, in its column order."""
-MODES = (*PAPER_MODES, "phir-near")
-"""Every mode: the paper's, then ours. ``phir-near`` is PHIR whose human-aware planner
-interrupts only the robots near the worker and their path (``aisle hap --interrupt near``)
-rather than every robot of the warehouse."""
-HIR_MODES = frozenset({"shir", "phir", "phir-near"})
+OUR_MODES = {
+    "phir-near": ["--interrupt", "near"],
+    "phir-partial": ["--evasion", "partial"],
+}
+"""Our modes: PHIR with one change each, as ``aisle hap`` options. ``phir-near`` interrupts
+only the robots near the worker and their path rather than every robot of the warehouse;
+``phir-partial`` plans the worker around the robots that cannot evade rather than having
+the worker wait for them (see :meth:`services.hap.planner.HumanAwarePlanner._evade`)."""
+MODES = (*PAPER_MODES, *OUR_MODES)
+"""Every mode: the paper's, then ours."""
+HIR_MODES = frozenset({"shir", "phir", *OUR_MODES})
 """Modes in which the ``hir`` service runs."""
 
 
 def hap_args(mode: str) -> list[str]:
     """The ``aisle hap`` options of a mode."""
-    if mode == "phir-near":
-        return ["--hir-mode", "phir", "--interrupt", "near"]
+    if mode in OUR_MODES:
+        return ["--hir-mode", "phir", *OUR_MODES[mode]]
     return ["--hir-mode", mode]
 
 
 def hir_mode(mode: str) -> str:
     """The ``aisle hir`` mode of a mode that runs HIR."""
-    return "phir" if mode == "phir-near" else mode
+    return "phir" if mode in OUR_MODES else mode
 
 
 GRACE_S = 3.0

@@ -20,6 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hir-mode", choices=["nhir", "shir", "phir"], help="default phir")
     parser.add_argument("--interrupt", choices=["all", "near"], help="default all (the paper)")
     parser.add_argument(
+        "--evasion",
+        choices=["all", "partial"],
+        help="default all (the paper); partial: plan the worker around the robots that "
+        "cannot move out of the way",
+    )
+    parser.add_argument(
         "--fleet-timeout",
         dest="fleet_timeout_s",
         type=float,

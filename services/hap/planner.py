@@ -19,6 +19,8 @@ Planning for a worker (the paper's procedure, with its open points resolved):
    or nothing. Done: give the worker the path. Failed: tell the worker to wait, hold their
    spot (safety region 1 around them, see :meth:`HumanAwarePlanner._hold_spot`), release the
    robots, retry after a back-off. A worker stopped after a deviation holds their spot too.
+   Ours, ``evasion="partial"``: before waiting, plan the worker around the robots that found
+   no refuge and ask the evasion again for that path (see :meth:`HumanAwarePlanner._evade`).
 
 **Velocity windows** (:func:`velocity_windows`): every robot resource within safety region 2
 of a point of the worker's path is blocked from when the worker could first be near it
@@ -80,6 +82,8 @@ class HapConfig:
     mode: Mode = "phir"
     interrupt: Literal["all", "near"] = "all"
     near_radius_m: float = 8.0
+    evasion: Literal["all", "partial"] = "all"
+    evasion_rounds: int = 3  # partial evasion: evasions tried, each around more robots
     horizon_ms: int = 15_000
     refresh_ms: int = 5_000  # windows cover 15 s ahead: refreshing every 5 s keeps them ahead
     stop_timeout_ms: int = 3_000
@@ -571,21 +575,16 @@ class HumanAwarePlanner:
             )
             track.phase, track.retry_at_ms = "waiting", self.now_ms + self._backoff(track)
             return
-        reply = self._call(
-            pb.FleetRequest(
-                evade=pb.EvadeHuman(human_id=track.id, windows=self._windows(track, path))
-            )
-        )
-        if reply is None:
+        evaded = self._evade(track, here, path)
+        if evaded is None:
             return self._cannot_plan(track, cause)
+        reply, path, around = evaded
         if reply.ok:
             self._release_robots(track)
-            self._follow(
-                track,
-                path,
-                pb.REPLAN_CAUSE_EVASION,
-                f"robots moved aside: {', '.join(reply.robot_ids) or 'none'}",
-            )
+            detail = f"robots moved aside: {', '.join(reply.robot_ids) or 'none'}"
+            if around:
+                detail += f"; around {', '.join(around)}"
+            self._follow(track, path, pb.REPLAN_CAUSE_EVASION, detail)
             return
         self._hold_spot(track)  # the failed evasion took the worker's windows with it
         self._release_robots(track)
@@ -598,6 +597,45 @@ class HumanAwarePlanner:
             f"evasion failed for {', '.join(reply.failed)}",
         )
         track.phase, track.retry_at_ms = "waiting", self.now_ms + self._backoff(track)
+
+    def _evade(
+        self, track: HumanTrack, here: str, path: list[str]
+    ) -> tuple[pb.FleetReply, list[str], list[str]] | None:
+        """The evasive manoeuvre for ``path``: returns the fleet's last reply, the path it
+        was for and the robots that path goes around (None: the fleet does not answer).
+
+        The paper's evasion (``evasion="all"``) is one all-or-nothing request: when one robot
+        finds no refuge, nobody moves and the worker waits. That was 90-97 % of the workers'
+        waiting time (docs/experiment at 10b7b13), and most robots named could not move
+        because they carried a rack or stood on a lane, often far from the worker. With
+        ``evasion="partial"`` the worker is planned around the robots that could not move
+        (no node within safety region 2 of them) and the evasion is asked again for that
+        path, up to ``evasion_rounds`` requests, each around every robot that failed so far.
+        Every request is still all or nothing on the fleet's side, so a robot never moves
+        for a path the worker is not given."""
+        region2 = self.layout.safety.region2
+        around: set[str] = set()
+        rounds = self.config.evasion_rounds if self.config.evasion == "partial" else 1
+        for attempt in range(rounds):
+            windows = self._windows(track, path)
+            reply = self._call(
+                pb.FleetRequest(evade=pb.EvadeHuman(human_id=track.id, windows=windows))
+            )
+            if reply is None:
+                return None
+            if reply.ok or attempt == rounds - 1:
+                break
+            failed = set(reply.failed) - around
+            if not failed:
+                break  # the robots that failed are ones the path already keeps away from
+            around |= failed
+            points = [(r.pose.x, r.pose.y) for i in around if (r := self.robots.get(i))]
+            blocked = self.geometry.human_nodes_near(points, region2) - {here}
+            detour = self.geometry.path(here, track.goal, blocked)
+            if detour is None:
+                break
+            path = detour
+        return reply, path, sorted(around) if reply.ok else []
 
     def _step_back(self, track: HumanTrack) -> bool:
         """Break a standoff: robots that the worker's own presence holds in their safety stop

@@ -46,6 +46,12 @@ class HapSettings(ServiceSettings):
         pattern="^(all|near)$",
         description="interrupt every robot (the paper) or only near ones",
     )
+    evasion: str = Field(
+        "all",
+        pattern="^(all|partial)$",
+        description="evasive manoeuvre: all or nothing (the paper) or partial (around the "
+        "robots that cannot move)",
+    )
     fleet_timeout_s: float = Field(10.0, gt=0, description="how long to wait for the fleet")
 
 
@@ -81,7 +87,11 @@ def run_hap(settings: HapSettings) -> int:
     """Run the human-aware planner until stopped."""
     with service_context("hap", settings) as ctx:
         layout = load_layout(settings.layout)
-        config = HapConfig(mode=settings.hir_mode, interrupt=settings.interrupt)  # type: ignore[arg-type]
+        config = HapConfig(
+            mode=settings.hir_mode,  # type: ignore[arg-type]
+            interrupt=settings.interrupt,  # type: ignore[arg-type]
+            evasion=settings.evasion,  # type: ignore[arg-type]
+        )
         planner = HumanAwarePlanner(
             layout, BusFleetClient(ctx.bus, settings.fleet_timeout_s), config
         )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from services.common.layout import Lane, Layout, Node, NodeKind, Rack, Station, load_layout
@@ -287,6 +289,88 @@ def test_an_evasion_that_fails_for_a_robot_makes_the_worker_wait():
     assert "evasion failed for r1" in instructions[0].reason
     assert hap.humans["w1"].phase == "waiting"
     assert kinds[-1] == "replan", "the interrupted robots are released"
+
+
+def two_walkways() -> Layout:
+    """The corridor with a second walkway g0..g9 at y = 8, joined to h0..h9 at both ends."""
+    base = corridor()
+    nodes = dict(base.nodes)
+    nodes.update({f"g{i}": Node(f"g{i}", float(i), 8.0, NodeKind.ROAD) for i in range(10)})
+    edges = (*base.human_edges, *((f"g{i}", f"g{i + 1}") for i in range(9)))
+    return dataclasses.replace(
+        base,
+        nodes=nodes,
+        human_nodes=(*base.human_nodes, *(f"g{i}" for i in range(10))),
+        human_edges=(*edges, ("h0", "g0"), ("h9", "g9")),
+    )
+
+
+class EvasionScript(ScriptedFleet):
+    """Evasions answered in turn from ``failures`` (the robots that find no refuge; empty:
+    every robot moved), the last answer repeated."""
+
+    def __init__(self, *failures: list[str]) -> None:
+        super().__init__()
+        self.failures = list(failures)
+        self.evasions: list[pb.EvadeHuman] = []
+
+    def request(self, request: pb.FleetRequest) -> pb.FleetReply:
+        if request.WhichOneof("kind") != "evade":
+            return super().request(request)
+        self.requests.append(request)
+        self.evasions.append(request.evade)
+        failed = self.failures[min(len(self.evasions), len(self.failures)) - 1]
+        return pb.FleetReply(request_id=request.request_id, ok=not failed, failed=failed)
+
+
+def _two_robot_worker(fleet: ScriptedFleet, evasion: str) -> tuple[HumanAwarePlanner, list]:
+    """w1 at h0 to h9; r1 stands on the walkway h (at h5), r2 on the walkway g (at g5): no
+    path clear of both, so the planner must evade."""
+    hap = HumanAwarePlanner(two_walkways(), fleet, HapConfig(mode="phir", evasion=evasion))
+    humans, robots = _states((0.0, 4.0), (5.0, 4.0))
+    other = robots.robots.add(id="r2", speed=0.0)
+    other.pose.x, other.pose.y = 5.0, 8.0
+    hap.observe(humans, robots)
+    hap.assign(pb.HumanAssignment(id="a1", human_id="w1", target="h9"))
+    return hap, [i for t in range(0, 400, 100) for i in hap.step(t).instructions]
+
+
+def test_the_papers_evasion_is_all_or_nothing_the_worker_waits_for_any_robot_in_the_way():
+    fleet = EvasionScript(["r1"], [])
+    _hap, instructions = _two_robot_worker(fleet, "all")
+    assert len(fleet.evasions) == 1
+    assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_WAIT]
+    assert "evasion failed for r1" in instructions[0].reason
+
+
+def test_a_partial_evasion_plans_the_worker_around_the_robots_that_cannot_move():
+    fleet = EvasionScript(["r1"], [])  # r1 finds no refuge; for the detour, r2 moves
+    hap, instructions = _two_robot_worker(fleet, "partial")
+    assert len(fleet.evasions) == 2, "the shortest path past r1, then the detour past r2"
+    assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_FOLLOW]
+    follow = instructions[0]
+    assert follow.plan.nodes[0] == "h0" and follow.plan.nodes[-1] == "h9"
+    assert "g5" in follow.plan.nodes, "past r2, who moved"
+    assert not set(follow.plan.nodes) & {f"h{i}" for i in range(3, 8)}, "clear of r1's region 2"
+    assert follow.reason.endswith("around r1")
+    assert hap.humans["w1"].phase == "following"
+    assert [r.WhichOneof("kind") for r in fleet.requests][-1] == "replan", "robots released"
+
+
+def test_a_partial_evasion_waits_when_no_path_avoids_the_robots_that_cannot_move():
+    fleet = EvasionScript(["r1"], ["r2"])  # the detour's evasion fails too: no third path
+    hap, instructions = _two_robot_worker(fleet, "partial")
+    assert len(fleet.evasions) == 2
+    assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_WAIT]
+    assert "evasion failed for r2" in instructions[0].reason
+    assert hap.humans["w1"].phase == "waiting"
+
+
+def test_a_partial_evasion_stops_asking_when_the_same_robots_fail_again():
+    fleet = EvasionScript(["r1"], ["r1"])  # the detour's windows still meet r1's plan
+    _hap, instructions = _two_robot_worker(fleet, "partial")
+    assert len(fleet.evasions) == 2, "no third request for the same detour"
+    assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_WAIT]
 
 
 def test_a_worker_told_to_wait_keeps_their_spot_before_the_robots_are_released():
