@@ -81,6 +81,7 @@ MODE_COLOURS = {
     "phir": "#1f77b4",
     "phir-near": "#2ca02c",
     "phir-partial": "#9467bd",
+    "phir-near-partial": "#d62728",
 }
 OUR_MODE_TEXT = {
     "phir-near": "PHIR-NEAR is PHIR whose human-aware planner interrupts only the robots within "
@@ -90,6 +91,8 @@ OUR_MODE_TEXT = {
     "--evasion partial`): when some robots find no refuge, the worker is planned around them "
     "(no node within safety region 2 of them) and the evasion is asked again for that path, "
     "up to three times, instead of the worker waiting for every robot in the way.",
+    "phir-near-partial": "PHIR-NEAR-PARTIAL is PHIR with both: only the robots near the worker "
+    "are interrupted, and the evasion is partial.",
 }
 """What each of our modes changes, for the report."""
 DECIMALS = {"encounters_per_min": 2}

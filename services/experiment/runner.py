@@ -42,11 +42,13 @@ PAPER_MODES = ("nhir", "shir", "phir")
 OUR_MODES = {
     "phir-near": ["--interrupt", "near"],
     "phir-partial": ["--evasion", "partial"],
+    "phir-near-partial": ["--interrupt", "near", "--evasion", "partial"],
 }
 """Our modes: PHIR with one change each, as ``aisle hap`` options. ``phir-near`` interrupts
 only the robots near the worker and their path rather than every robot of the warehouse;
 ``phir-partial`` plans the worker around the robots that cannot evade rather than having
-the worker wait for them (see :meth:`services.hap.planner.HumanAwarePlanner._evade`)."""
+the worker wait for them (see :meth:`services.hap.planner.HumanAwarePlanner._evade`);
+``phir-near-partial`` does both."""
 MODES = (*PAPER_MODES, *OUR_MODES)
 """Every mode: the paper's, then ours."""
 HIR_MODES = frozenset({"shir", "phir", *OUR_MODES})
