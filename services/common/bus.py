@@ -421,20 +421,36 @@ class Bus:
                 raise RequestFailed(f"{key}: bad reply: {exc}") from exc
         raise RequestFailed(f"{key}: no reply within {timeout} s")
 
-    def serve_requests(self, key: str) -> zenoh.Queryable:
+    def serve_requests(
+        self, key: str, on_request: Callable[[], None] | None = None, maxlen: int = 1024
+    ) -> Inbox[zenoh.Query]:
         """A queryable whose requests the service's own loop takes with :meth:`next_request`
-        (so handling them never races the loop's state) and answers with :meth:`reply`."""
-        queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(1024))
+        (so handling them never races the loop's state) and answers with :meth:`reply`.
+
+        ``on_request`` is called (on zenoh's thread) as each request arrives, to wake a loop
+        that waits for something else: a lockstep requester waits for the reply, so every
+        millisecond the request sits unseen holds the whole clock (the fleet manager polled
+        every 20 ms: 10 ms per request on average, a tenth of an experiment's wall time).
+        Beyond ``maxlen`` waiting requests the oldest is dropped (its requester times out).
+        """
+        inbox: Inbox[zenoh.Query] = Inbox(maxlen=maxlen)
+
+        def on_query(query: zenoh.Query) -> None:
+            inbox.put(query)
+            if on_request is not None:
+                on_request()
+
+        queryable = self.session.declare_queryable(key, on_query)
         self._keep(queryable)
-        return queryable
+        return inbox
 
     def next_request(
-        self, queryable: zenoh.Queryable, accept: Accept
+        self, requests: Inbox[zenoh.Query], accept: Accept
     ) -> tuple[zenoh.Query, Message] | None:
         """The next pending request, decoded, or None. A malformed one is answered with an
         error (and counted) and skipped."""
         while True:
-            query = queryable.try_recv()
+            query = requests.get(timeout=0)
             if query is None:
                 return None
             try:

@@ -87,6 +87,10 @@ class SimClock:
             return self._tick
 
 
+_WAKE: Received[Message] = Received("", pb.ClockTick())
+"""Put into a participant's inbox by :meth:`LockstepParticipant.wake` (compared by identity)."""
+
+
 class LockstepParticipant:
     """Take part in the lockstep clock as ``name``.
 
@@ -119,13 +123,14 @@ class LockstepParticipant:
     def next_tick(
         self, timeout: float | None = None
     ) -> tuple[pb.ClockTick, list[Received[Message]]] | None:
-        """The next new tick with the inputs received before it, or None after ``timeout``.
+        """The next new tick with the inputs received before it, or None after ``timeout``
+        or when :meth:`wake` was called.
 
         Duplicate ticks (re-sent by a waiting simulator) are acknowledged here.
         """
         while True:
             item = self._inbox.get(timeout)
-            if item is None:
+            if item is None or item is _WAKE:
                 return None
             message = item.message
             if not isinstance(message, pb.ClockTick):
@@ -144,6 +149,11 @@ class LockstepParticipant:
                 continue
             if message.tick <= self._acked:
                 self._send_ack(message.tick)
+
+    def wake(self) -> None:
+        """Make the current (or next) :meth:`next_tick` return None at once, e.g. for a
+        request to answer while waiting for a tick. Safe from any thread."""
+        self._inbox.put(_WAKE)
 
     def _catch_up(self, tick: pb.ClockTick) -> tuple[pb.ClockTick, list[Received[Message]]]:
         """Real-time clock: skip to the newest tick already received, if any.

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import gc
 import time
+from collections import deque
 
+import zenoh
 from pydantic import Field
 
 from services.common.bus import BusInputs, QoS
@@ -27,6 +29,10 @@ from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import ServiceContext, service_context
 from services.common.settings import ServiceSettings
 from services.fleet.manager import FleetConfig, FleetManager, Outbox
+
+MAX_REQUEST_LEAD_MS = 60_000
+"""A request stamped further ahead of this manager's sim time is answered at once (a forged
+or stale stamp must not hold it, or every request queued behind it, for ever)."""
 
 
 class FleetSettings(ServiceSettings):
@@ -73,7 +79,8 @@ class FleetLoop:
         self.participant = LockstepParticipant(ctx.bus, "fleet", inputs=inputs.subscribes)
         self._open_orders = pb.OrderStatusList()
         (fleet_rpc, self._request_types), (orders_rpc, _none) = inputs.serves
-        self.requests = ctx.bus.serve_requests(fleet_rpc)
+        self.requests = ctx.bus.serve_requests(fleet_rpc, on_request=self.participant.wake)
+        self._waiting: deque[tuple[zenoh.Query, pb.FleetRequest]] = deque()
         ctx.bus.serve(orders_rpc, lambda _params: self._open_orders)
         ctx.health_counters = self._health
 
@@ -110,9 +117,10 @@ class FleetLoop:
         )
         states = snapshot.robots
         while not ctx.stopping.is_set():
-            # Requests made during tick k are answered after tick k's work and before tick
-            # k+1 (which cannot come before the requester acknowledged k): deterministic.
-            # Their plans are published before the reply, so before the requester's ack.
+            # Requests made during tick k (stamped k) are answered after tick k's work and
+            # before tick k+1 (which cannot come before the requester acknowledged k):
+            # deterministic. Their plans are published before the reply, so before the
+            # requester's ack. A request arriving wakes the wait for the next tick.
             self._serve_requests()
             step = self.participant.next_tick(timeout=0.02)
             if step is None:
@@ -155,9 +163,18 @@ class FleetLoop:
         )
 
     def _serve_requests(self) -> None:
+        """Answer the requests that are due, in arrival order: a request stamped with a tick
+        this manager has not done yet waits for it (see :attr:`pb.FleetRequest.sim_ms`); one
+        stamped implausibly far ahead is answered at once rather than held for ever."""
         bus = self.ctx.bus
         while (taken := bus.next_request(self.requests, self._request_types)) is not None:
-            query, request = taken
+            self._waiting.append(taken)  # type: ignore[arg-type]
+        now = self.manager.now_ms
+        while self._waiting:
+            stamped = int(self._waiting[0][1].sim_ms)
+            if now < stamped <= now + MAX_REQUEST_LEAD_MS:
+                return  # its tick comes first; the ones behind it wait with it (order)
+            query, request = self._waiting.popleft()
             try:
                 reply = self.manager.handle(request)  # type: ignore[arg-type]
             except Exception as exc:  # a bug: answer it, keep the trace, keep running

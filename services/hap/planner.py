@@ -854,6 +854,7 @@ class HumanAwarePlanner:
     def _call(self, request: pb.FleetRequest) -> pb.FleetReply | None:
         self._requests += 1
         request.request_id = f"hap-{self._requests}"
+        request.sim_ms = self.now_ms  # answered after the fleet's work for this tick
         try:
             return self.fleet.request(request)
         except Exception as exc:  # the fleet is gone or slow: reported, never guessed

@@ -109,6 +109,19 @@ def test_requests_get_replies_and_malformed_ones_an_error(router, site):
                 time.sleep(0.25)  # no queryable yet: zenoh answers "nobody" at once
         assert reply is not None and reply.ok and reply.request_id == "1"
         assert sorted(reply.robot_ids) == ["r001", "r002", "r003", "r004"]
+        # A request stamped with a tick the fleet has not done waits for it (lockstep
+        # determinism); one stamped implausibly far ahead is answered at once.
+        clear = pb.ClearHuman(human_id="w1")
+        ahead = reply.sim_ms + 2_000  # 1 s at --speed 2
+        reply = bus.request(
+            key, pb.FleetRequest(request_id="4", sim_ms=ahead, clear_human=clear), pb.FleetReply
+        )
+        assert reply.ok and reply.sim_ms >= ahead
+        forged = reply.sim_ms + 3_600_000
+        reply = bus.request(
+            key, pb.FleetRequest(request_id="5", sim_ms=forged, clear_human=clear), pb.FleetReply
+        )
+        assert reply.ok and reply.sim_ms < forged - 3_000_000
         reply = bus.request(
             key,
             pb.FleetRequest(request_id="2", replan=pb.ReplanRobots(robot_ids=["nobody"])),

@@ -506,20 +506,22 @@ class HumanAssignment(_message.Message):
     def __init__(self, id: _Optional[str] = ..., human_id: _Optional[str] = ..., kind: _Optional[_Union[AssignmentKind, str]] = ..., target: _Optional[str] = ..., dwell_s: _Optional[float] = ..., created_ms: _Optional[int] = ...) -> None: ...
 
 class FleetRequest(_message.Message):
-    __slots__ = ("request_id", "interrupt", "human_windows", "replan", "evade", "clear_human")
+    __slots__ = ("request_id", "sim_ms", "interrupt", "human_windows", "replan", "evade", "clear_human")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    SIM_MS_FIELD_NUMBER: _ClassVar[int]
     INTERRUPT_FIELD_NUMBER: _ClassVar[int]
     HUMAN_WINDOWS_FIELD_NUMBER: _ClassVar[int]
     REPLAN_FIELD_NUMBER: _ClassVar[int]
     EVADE_FIELD_NUMBER: _ClassVar[int]
     CLEAR_HUMAN_FIELD_NUMBER: _ClassVar[int]
     request_id: str
+    sim_ms: int
     interrupt: InterruptRobots
     human_windows: HumanWindows
     replan: ReplanRobots
     evade: EvadeHuman
     clear_human: ClearHuman
-    def __init__(self, request_id: _Optional[str] = ..., interrupt: _Optional[_Union[InterruptRobots, _Mapping]] = ..., human_windows: _Optional[_Union[HumanWindows, _Mapping]] = ..., replan: _Optional[_Union[ReplanRobots, _Mapping]] = ..., evade: _Optional[_Union[EvadeHuman, _Mapping]] = ..., clear_human: _Optional[_Union[ClearHuman, _Mapping]] = ...) -> None: ...
+    def __init__(self, request_id: _Optional[str] = ..., sim_ms: _Optional[int] = ..., interrupt: _Optional[_Union[InterruptRobots, _Mapping]] = ..., human_windows: _Optional[_Union[HumanWindows, _Mapping]] = ..., replan: _Optional[_Union[ReplanRobots, _Mapping]] = ..., evade: _Optional[_Union[EvadeHuman, _Mapping]] = ..., clear_human: _Optional[_Union[ClearHuman, _Mapping]] = ...) -> None: ...
 
 class InterruptRobots(_message.Message):
     __slots__ = ("robot_ids", "all", "reason")
