@@ -297,6 +297,7 @@ class Bus:
         handler: Callable[[Received[Message]], None],
         *,
         key: str | None = None,
+        remote_only: bool = False,
     ) -> zenoh.Subscriber:
         """One subscriber for several key expressions, each with the types it accepts.
 
@@ -305,7 +306,9 @@ class Bus:
         must keep its sending order (a lockstep participant's plans and its acknowledgement;
         the simulator's states and its tick) goes through one ``subscribe_routes`` call: one
         callback, one order. ``key`` is what is subscribed (default: the whole site); a sample
-        matching no route is ignored.
+        matching no route is ignored. ``remote_only``: not this session's own publications
+        (a service subscribed to its whole site would otherwise hear each of them back, and
+        pay for each: the fleet manager publishes several plans and events per cycle).
         """
         compiled = [(zenoh.KeyExpr(pattern), accept) for pattern, accept in routes]
 
@@ -332,7 +335,10 @@ class Bus:
                 self.stats.add("handler_errors")
                 log.exception("message handler failed", extra={"key": key_str})
 
-        subscriber = self.session.declare_subscriber(key or self.keys.all(), on_sample)
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        subscriber = self.session.declare_subscriber(
+            key or self.keys.all(), on_sample, allowed_origin=origin
+        )
         self._keep(subscriber)
         return subscriber
 

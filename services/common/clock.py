@@ -116,7 +116,7 @@ class LockstepParticipant:
         """Subscribe to ticks and inputs, then register (in this order: see the module doc)."""
         keys = self.bus.keys
         self.bus.subscribe_routes(
-            [(keys.clock_tick(), pb.ClockTick), *self.inputs], self._inbox.put
+            [(keys.clock_tick(), pb.ClockTick), *self.inputs], self._inbox.put, remote_only=True
         )
         self.bus.declare_alive(keys.clock_participant(self.name))
 

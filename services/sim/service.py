@@ -286,7 +286,7 @@ class SimLoop:
         # One subscriber for every input, so that a participant's plans are always handled
         # before the acknowledgement it sent after them (see Bus.subscribe_routes).
         inputs = bus_inputs(keys)
-        bus.subscribe_routes(inputs.subscribes, self.inbox.put)
+        bus.subscribe_routes(inputs.subscribes, self.inbox.put, remote_only=True)
         bus.watch_alive(keys.clock_participant(), self.participants.on_token)
         bus.watch_alive(keys.alive("fleet"), self._on_fleet)
         bus.watch_alive(keys.alive("hap"), self._on_hap)

@@ -11,8 +11,9 @@ import time
 
 import pytest
 
-from services.common.bus import Bus, open_session, zenoh_config
+from services.common.bus import Bus, Inbox, Received, open_session, zenoh_config
 from services.common.keys import Keys
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.settings import ServiceSettings
 from tests.conftest import spawn, stop
 
@@ -119,3 +120,26 @@ def test_a_service_waiting_for_a_missing_router_still_stops_on_sigterm(site):
     os.killpg(proc.pid, signal.SIGTERM)
     proc.wait(timeout=5)
     assert time.monotonic() - started < 3.0
+
+
+def test_a_remote_only_subscriber_does_not_hear_its_own_session(router, site):
+    settings = ServiceSettings(site=site, connect=[router])
+    mine, other = open_session(zenoh_config(settings)), open_session(zenoh_config(settings))
+    try:
+        bus, theirs = Bus(mine, Keys(site)), Bus(other, Keys(site))
+        heard: Inbox[Received] = Inbox()
+        route = [(bus.keys.clock_tick(), pb.ClockTick)]
+        bus.subscribe_routes(route, heard.put, remote_only=True)
+        everything: Inbox[Received] = Inbox()
+        bus.subscribe_routes(route, everything.put)
+        time.sleep(0.5)  # the subscriptions reach the router
+        bus.publish(bus.keys.clock_tick(), pb.ClockTick(tick=1))
+        theirs.publish(theirs.keys.clock_tick(), pb.ClockTick(tick=2))
+        deadline = time.monotonic() + 5
+        while len(everything) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert sorted(item.message.tick for item in everything.drain()) == [1, 2]
+        assert [item.message.tick for item in heard.drain()] == [2]
+    finally:
+        mine.close()
+        other.close()
