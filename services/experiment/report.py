@@ -23,7 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from services.experiment.runner import HIR_MODES, MODES, OUR_MODES
+from services.experiment.runner import HIR_MODES, MODES, OUR_MODES, PAPER_MODES
 
 TABLE_METRICS = (
     ("robot_deliveries", "robot deliveries"),
@@ -181,16 +181,20 @@ def _paper(humans: int, metric: str, mode: str) -> str:
 
 
 def table_one(rows: list[dict[str, Any]], expected_n: int | None = None) -> list[str]:
-    """The paper's Table I layout, our mean ± std beside the paper's value per mode."""
+    """The paper's Table I layout, our mean ± std beside the paper's value per mode (our own
+    modes, which the paper has not, without a paper column)."""
     modes = modes_of(rows)
-    head = "| |" + "".join(f" {m.upper()} | paper |" for m in modes)
-    lines = [head, "|---|" + "---|---|" * len(modes)]
+    head = "| |" + "".join(
+        f" {m.upper()} |" + (" paper |" if m in PAPER_MODES else "") for m in modes
+    )
+    rule = "|---|" + "".join("---|---|" if m in PAPER_MODES else "---|" for m in modes)
+    lines = [head, rule]
     for humans in humans_of(rows):
         for metric, label in TABLE_METRICS:
             decimals = DECIMALS.get(metric, 1)
             cells = "".join(
                 f" {_cell(stat(rows, humans, m, metric), decimals, expected_n)} |"
-                f" {_paper(humans, metric, m)} |"
+                + (f" {_paper(humans, metric, m)} |" if m in PAPER_MODES else "")
                 for m in modes
             )
             lines.append(f"| {humans_label(humans)}: {label} |{cells}")

@@ -174,3 +174,28 @@ def test_encounters_by_situation_are_a_row_each_the_rare_summed():
     rare = situations_table(rows, least=2.5)
     assert rare[-1] == "| other | 2.5 | 2.0 |", "what is rare everywhere is summed"
     assert situations_table([row("nhir", 1, 1)]) == ["(none)"]
+
+
+def test_a_mode_of_ours_has_its_column_without_a_paper_one_and_its_own_section(tmp_path: Path):
+    ROBOT["phir-partial"], HUMAN["phir-partial"] = (52, 56, 60), (22, 24, 32)  # human x2
+    ENCOUNTERS["phir-partial"] = (6, 5, 7)
+    try:
+        modes = ("nhir", "phir", "phir-partial")
+        write_results(tmp_path, [row(m, 1, r) for m in modes for r in (1, 2, 3)])
+        text = write_report(tmp_path).read_text()
+    finally:
+        for table in (ROBOT, HUMAN, ENCOUNTERS):
+            del table["phir-partial"]
+    header = next(line for line in text.splitlines() if line.startswith("| | NHIR |"))
+    assert header == "| | NHIR | paper | PHIR | paper | PHIR-PARTIAL |"
+    assert table_row(text, "one human: human deliveries") == [
+        "10.0 ± 2.0",
+        "9.4",
+        "13.0 ± 2.6",
+        "12.0",
+        "26.0 ± 5.3",
+    ]
+    section = text.split("## Beyond the paper: PHIR-PARTIAL", 1)[1]
+    assert "`aisle hap --evasion partial`" in section
+    assert table_row(section, "human deliveries, one human") == ["+100 %", "3"]
+    assert "## Beyond the paper: PHIR-NEAR" not in text, "no section for a mode not run"
