@@ -389,6 +389,16 @@ def _setup_lines(rows: list[dict[str, Any]], config: dict[str, Any]) -> list[str
             f"run, {config.get('robots')} robots, layout `{config.get('layout')}`, lockstep "
             f"clock, {config.get('parallel')} runs at a time{wall}."
         )
+    parts = config.get("parts") if config else None
+    if parts:  # runs of several `aisle experiment` calls, put together
+        lines.append(
+            "Run in parts: "
+            + "; ".join(
+                f"{', '.join(p['modes'])} ({p['runs_total']} runs) in {p['wall_s'] / 60:.1f} min"
+                for p in parts
+            )
+            + "."
+        )
     lines.append(f"Runs completed: {done} of {len(rows)}.")
     durations = sorted({float(r["duration_s"]) for r in ok_rows(rows)})
     if durations and durations != [PAPER_DURATION_S]:

@@ -182,6 +182,12 @@ def test_a_mode_of_ours_has_its_column_without_a_paper_one_and_its_own_section(t
     try:
         modes = ("nhir", "phir", "phir-partial")
         write_results(tmp_path, [row(m, 1, r) for m in modes for r in (1, 2, 3)])
+        parts = [
+            {"modes": ["nhir", "phir"], "runs_total": 6, "wall_s": 600.0},
+            {"modes": ["phir-partial"], "runs_total": 3, "wall_s": 330.0},
+        ]
+        config = {"runs": 3, "seed": 0, "duration_s": 750.0, "robots": 20, "parts": parts}
+        (tmp_path / "experiment.json").write_text(json.dumps(config))
         text = write_report(tmp_path).read_text()
     finally:
         for table in (ROBOT, HUMAN, ENCOUNTERS):
@@ -199,3 +205,6 @@ def test_a_mode_of_ours_has_its_column_without_a_paper_one_and_its_own_section(t
     assert "`aisle hap --evasion partial`" in section
     assert table_row(section, "human deliveries, one human") == ["+100 %", "3"]
     assert "## Beyond the paper: PHIR-NEAR" not in text, "no section for a mode not run"
+    assert (
+        "Run in parts: nhir, phir (6 runs) in 10.0 min; phir-partial (3 runs) in 5.5 min." in text
+    )
