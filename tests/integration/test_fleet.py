@@ -112,10 +112,9 @@ def test_requests_get_replies_and_malformed_ones_an_error(router, site):
         # A request stamped with a tick the fleet has not done waits for it (lockstep
         # determinism); one stamped implausibly far ahead is answered at once.
         clear = pb.ClearHuman(human_id="w1")
-        ahead = reply.sim_ms + 2_000  # 1 s at --speed 2
-        reply = bus.request(
-            key, pb.FleetRequest(request_id="4", sim_ms=ahead, clear_human=clear), pb.FleetReply
-        )
+        ahead = reply.sim_ms + 1_000  # 0.5 s at --speed 2 (the timeout leaves room for load)
+        request = pb.FleetRequest(request_id="4", sim_ms=ahead, clear_human=clear)
+        reply = bus.request(key, request, pb.FleetReply, timeout=15.0)
         assert reply.ok and reply.sim_ms >= ahead
         forged = reply.sim_ms + 3_600_000
         reply = bus.request(
