@@ -90,7 +90,7 @@ OUR_MODE_TEXT = {
     "phir-partial": "PHIR-PARTIAL is PHIR whose evasive manoeuvre is partial (`aisle hap "
     "--evasion partial`): when some robots find no refuge, the worker is planned around them "
     "(no node within safety region 2 of them) and the evasion is asked again for that path, "
-    "up to three times, instead of the worker waiting for every robot in the way.",
+    "three requests at most, instead of the worker waiting for every robot in the way.",
     "phir-near-partial": "PHIR-NEAR-PARTIAL is PHIR with both: only the robots near the worker "
     "are interrupted, and the evasion is partial.",
 }
