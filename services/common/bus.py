@@ -436,7 +436,7 @@ class Bus:
         ``on_request`` is called (on zenoh's thread) as each request arrives, to wake a loop
         that waits for something else: a lockstep requester waits for the reply, so every
         millisecond the request sits unseen holds the whole clock (the fleet manager polled
-        every 20 ms: 10 ms per request on average, a tenth of an experiment's wall time).
+        every 20 ms: 10 ms per request on average).
         Beyond ``maxlen`` waiting requests the oldest is dropped (its requester times out).
         """
         inbox: Inbox[zenoh.Query] = Inbox(maxlen=maxlen)

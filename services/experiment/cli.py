@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="nhir,shir,phir",
         help="comma-separated modes (%(default)s; also ours, each reported against PHIR: "
         "phir-near, PHIR interrupting only the robots near the worker; phir-partial, PHIR "
-        "planning the worker around the robots that cannot evade)",
+        "planning the worker around the robots that cannot evade; phir-near-partial, both)",
     )
     parser.add_argument(
         "--humans", type=_int_list, default=(1, 3), help="comma-separated worker counts (1,3)"
