@@ -66,6 +66,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=180.0,
         help="a run whose record does not grow for this many wall seconds fails (%(default)s)",
     )
+    parser.add_argument(
+        "--steps-per-tick",
+        type=int,
+        default=2,
+        help="world steps (100 ms) per clock tick: the services act every N steps "
+        "(%(default)s: 5 Hz control over 10 Hz physics; 1: 10 Hz, about 1.5 x the cost)",
+    )
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
 
 
@@ -87,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
         layout=args.layout,
         run_timeout_s=args.run_timeout,
         stall_timeout_s=args.stall_timeout,
+        steps_per_tick=args.steps_per_tick,
     )
     rows = run_experiment(config)
     print(f"wrote {write_report(config.out)}")

@@ -373,6 +373,14 @@ def situations_table(rows: list[dict[str, Any]], least: float = 0.5) -> list[str
     return lines
 
 
+def _control(config: dict[str, Any]) -> str:
+    """The control period, from ``steps_per_tick`` (absent before it existed: 1)."""
+    steps = int(config.get("steps_per_tick", 1))
+    if steps == 1:
+        return " (every service acts every 100 ms world step)"
+    return f" (the services act every {steps * 100} ms, every {steps} world steps of 100 ms)"
+
+
 def _setup_lines(rows: list[dict[str, Any]], config: dict[str, Any]) -> list[str]:
     done = len(ok_rows(rows))
     lines = []
@@ -387,7 +395,7 @@ def _setup_lines(rows: list[dict[str, Any]], config: dict[str, Any]) -> list[str
             f"{config.get('runs')} job sets per worker count (base seed {config.get('seed')}, "
             f"the same job sets in every mode), {config.get('duration_s'):g} s of sim time per "
             f"run, {config.get('robots')} robots, layout `{config.get('layout')}`, lockstep "
-            f"clock, {config.get('parallel')} runs at a time{wall}."
+            f"clock{_control(config)}, {config.get('parallel')} runs at a time{wall}."
         )
     parts = config.get("parts") if config else None
     if parts:  # runs of several `aisle experiment` calls, put together

@@ -101,6 +101,10 @@ class ExperimentConfig:
     layout: str = "default"
     run_timeout_s: float | None = None
     stall_timeout_s: float = 180.0
+    steps_per_tick: int = 2
+    """World steps (100 ms) per clock tick: the services plan and act at 5 Hz over 10 Hz
+    physics (see :mod:`services.sim.service`); 1 runs everything at 10 Hz, at about 1.5
+    times the cost."""
 
     def validate(self) -> None:
         """Raise ConfigError for values the runner cannot use."""
@@ -113,6 +117,8 @@ class ExperimentConfig:
             raise ConfigError(
                 "experiment: need --runs >= 1, --parallel >= 1, --robots >= 0, --duration > 0"
             )
+        if not 1 <= self.steps_per_tick <= 100:
+            raise ConfigError("experiment: --steps-per-tick must be 1 to 100")
 
     @property
     def wall_limit_s(self) -> float:
@@ -388,6 +394,8 @@ class ExperimentRunner:
                     "hap",
                     "--wait-for",
                     wait_for,
+                    "--steps-per-tick",
+                    str(self.config.steps_per_tick),
                     "--record",
                     str(record),
                 ),

@@ -90,7 +90,7 @@ class HapConfig:
     retry_ms: int = 3_000
     max_retry_ms: int = 24_000  # the longest back-off after failed attempts in a row
     hir_cooldown_ms: int = 2_000  # ignore further deviation reports this long after a reaction
-    period_ms: int = 100  # the simulator's cycle (how fresh a "current" HIR report is)
+    period_ms: int = 100  # the clock's tick, until ticks tell (how fresh a "current" report is)
     hir_retries: int = 2  # then the stopped worker resumes (robots' safety stops take over)
 
 
@@ -329,6 +329,7 @@ class HumanAwarePlanner:
         self.humans: dict[str, HumanTrack] = {}
         self.robots: dict[str, pb.RobotState] = {}
         self.now_ms = 0
+        self.period_ms = self.config.period_ms
         self.fleet_failures = 0
         self.ignored_inputs = 0  # assignments and reports naming places the layout lacks
         self._seen: set[str] = set()  # workers the simulator has reported
@@ -425,9 +426,14 @@ class HumanAwarePlanner:
         return segment if len(segment) >= 2 else None
 
     # the cycle ----------------------------------------------------------------------------
-    def step(self, now_ms: int) -> HapOutput:
-        """One cycle at sim time ``now_ms``: plan, refresh windows, retry; returns the output."""
+    def step(self, now_ms: int, period_ms: int | None = None) -> HapOutput:
+        """One cycle at sim time ``now_ms``: plan, refresh windows, retry; returns the output.
+
+        ``period_ms``: the time between two cycles (the clock tick's), when known.
+        """
         self.now_ms = now_ms
+        if period_ms:
+            self.period_ms = period_ms
         for track in [self.humans[h] for h in sorted(self.humans)]:
             self._progress(track)
         out, self._out = self._out, HapOutput()
@@ -472,7 +478,7 @@ class HumanAwarePlanner:
             elif (
                 track.activity == pb.HUMAN_ACTIVITY_WAITING
                 and track.stepping_back
-                and self.now_ms - track.followed_at_ms > 2 * config.period_ms
+                and self.now_ms - track.followed_at_ms > 2 * self.period_ms
             ):
                 # Stepped back: wait there (backing off) while the released robot leaves,
                 # rather than walking straight back towards it.
@@ -482,7 +488,7 @@ class HumanAwarePlanner:
             elif (
                 track.activity == pb.HUMAN_ACTIVITY_WAITING
                 and track.assignment is not None
-                and self.now_ms - track.followed_at_ms > 2 * config.period_ms
+                and self.now_ms - track.followed_at_ms > 2 * self.period_ms
             ):
                 # The worker stands without a plan: they finished one that did not lead to
                 # their task (a deviation's) or dropped it. Plan the task again.
@@ -497,7 +503,7 @@ class HumanAwarePlanner:
         this cycle or the last) with a usable prediction, plan that again while they stand,
         rather than letting them walk on towards robots planned around the wrong path."""
         report, config = track.last_report, self.config
-        if report is None or self.now_ms - track.last_report_ms > 2 * config.period_ms:
+        if report is None or self.now_ms - track.last_report_ms > 2 * self.period_ms:
             return False
         if track.hir_retries >= config.hir_retries:
             track.hir_retries = 0

@@ -145,7 +145,7 @@ class HapLoop:
             planner.observe(humans, robots)
             for report in reports:
                 planner.on_hir(report)
-            self._publish(planner.step(int(tick.sim_ms)))
+            self._publish(planner.step(int(tick.sim_ms), int(tick.period_ms)))
             self.participant.ack(tick)
         return 0
 

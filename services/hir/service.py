@@ -162,7 +162,8 @@ def _loop(ctx: ServiceContext, service: IntentionService) -> int:
         if step is None:
             continue
         tick, inputs = step
-        humans: pb.HumanStates | None = None
+        # In arrival order, every worker state (one per world step: a tick may bring several,
+        # see the simulator's steps_per_tick): the deviation rule counts samples.
         for item in inputs:
             message = item.message
             if isinstance(message, pb.HumanInstruction):
@@ -170,9 +171,7 @@ def _loop(ctx: ServiceContext, service: IntentionService) -> int:
             elif isinstance(message, pb.RobotStates):
                 service.robots(message)
             elif isinstance(message, pb.HumanStates):
-                humans = message
-        if humans is not None:
-            for report in service.humans(humans):
-                ctx.bus.publish(keys.hir(report.human_id), report, QoS.COMMAND)
+                for report in service.humans(message):
+                    ctx.bus.publish(keys.hir(report.human_id), report, QoS.COMMAND)
         participant.ack(tick)
     return 0

@@ -23,7 +23,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="seed of a generated scenario (default 0)")
     parser.add_argument("--robots", type=int, help="robots of a generated scenario (default 20)")
     parser.add_argument("--humans", type=int, help="workers of a generated scenario (default 1)")
-    parser.add_argument("--period-ms", type=int, help="cycle length (default 100 = 10 Hz)")
+    parser.add_argument("--period-ms", type=int, help="world step (default 100 = 10 Hz)")
+    parser.add_argument(
+        "--steps-per-tick",
+        type=int,
+        help="world steps per clock tick: the other services act every N steps (default 1)",
+    )
     parser.add_argument("--record", help="write every cycle to this JSONL file")
     parser.add_argument(
         "--record-plans",

@@ -8,7 +8,17 @@ Per cycle, in this order (the order is what makes lockstep runs reproducible):
 3. apply every plan, robot command and human instruction received, grouped (each robot's
    plans and commands together, every other key on its own: :func:`input_order`) and in
    arrival order within a group;
-4. step the world by one period.
+4. step the world by one period, ``steps_per_tick`` times (default once).
+
+``steps_per_tick`` separates the control rate from the physics: the world (motion, safety
+stops, encounters, collisions, the record) always advances by ``period_ms``, but the other
+services see robot states and a tick, and act, every ``steps_per_tick`` periods. The
+workers' states still go out after every step, so that intention recognition samples them
+at the world's period (its deviation rule counts those samples). Every tick costs
+each service a round of messages and work, so 2 (a 5 Hz control loop over 10 Hz physics)
+halves what a run costs; ``aisle experiment`` uses it (see its ``--steps-per-tick``).
+Tick numbers count ticks (0, 1, 2 ...), not world steps; a tick's ``period_ms`` is the time
+between two ticks.
 
 In lockstep every publication uses the reliable, blocking, high-priority profile, so a
 participant has the states of tick *k* before tick *k* itself. Robots stop where they are
@@ -35,7 +45,7 @@ from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import ServiceContext, service_context
 from services.common.settings import ServiceSettings
 from services.sim.scenario import Scenario, generate_scenario, load_scenario
-from services.sim.world import SimConfig, World
+from services.sim.world import SimConfig, StepOutput, World
 
 
 class SimSettings(ServiceSettings):
@@ -49,7 +59,10 @@ class SimSettings(ServiceSettings):
     seed: int = 0
     robots: int = Field(20, ge=0, description="robots of a generated scenario")
     humans: int = Field(1, ge=0, description="workers of a generated scenario")
-    period_ms: int = Field(100, gt=0, description="cycle length in sim milliseconds")
+    period_ms: int = Field(100, gt=0, description="world step in sim milliseconds")
+    steps_per_tick: int = Field(
+        1, ge=1, le=100, description="world steps per clock tick (the control period)"
+    )
     record: str | None = Field(None, description="write every cycle to this JSONL file")
     record_plans: bool = Field(
         False, description="also record every plan applied (large; for finding why robots met)"
@@ -108,7 +121,14 @@ class Recorder:
     flag and deviation target, which never go on the bus.
     """
 
-    def __init__(self, path: str | Path, world: World, scenario: Scenario, clock: str) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        world: World,
+        scenario: Scenario,
+        clock: str,
+        steps_per_tick: int = 1,
+    ) -> None:
         self.file = Path(path).open("w")  # noqa: SIM115 - closed in close()
         self.world = world
         self._write(
@@ -118,6 +138,7 @@ class Recorder:
                 "seed": scenario.seed,
                 "layout": scenario.layout,
                 "period_ms": world.config.period_ms,
+                "steps_per_tick": steps_per_tick,
                 "clock": clock,
                 "robots": sorted(world.robots),
                 "humans": sorted(world.humans),
@@ -242,6 +263,7 @@ def run_sim(settings: SimSettings) -> int:
                 "humans": len(world.humans),
                 "clock": settings.clock,
                 "period_ms": settings.period_ms,
+                "steps_per_tick": settings.steps_per_tick,
             },
         )
         return SimLoop(ctx, settings, world, scenario).run()
@@ -272,7 +294,7 @@ class SimLoop:
         # builds its snapshot under it, on demand: a full snapshot (every rack) per cycle
         # cost more than the rest of the cycle on large layouts.
         self._world_lock = threading.Lock()
-        self._tick = world.tick
+        self._sent = -1  # the number of the last clock tick sent
         # Real-time clock health: a cycle overruns when its work (publishing, inputs, the
         # step) ends after the next cycle's wall-clock deadline.
         self.cycles = self.overruns = self.resyncs = 0
@@ -280,7 +302,9 @@ class SimLoop:
         self.state_qos = QoS.COMMAND if self.lockstep else QoS.STREAM
         self.event_qos = QoS.COMMAND if self.lockstep else QoS.EVENT
         self.recorder = (
-            Recorder(settings.record, world, scenario, settings.clock) if settings.record else None
+            Recorder(settings.record, world, scenario, settings.clock, settings.steps_per_tick)
+            if settings.record
+            else None
         )
         bus, keys = ctx.bus, self.keys
         # One subscriber for every input, so that a participant's plans are always handled
@@ -296,7 +320,7 @@ class SimLoop:
 
     def _health(self) -> dict[str, int]:
         return {
-            "tick": int(self._tick),
+            "tick": max(self._sent, 0),
             "cycles": self.cycles,
             "cycle_overruns": self.overruns,
             "cycle_max_late_ms": int(self.max_late_s * 1000),
@@ -336,7 +360,8 @@ class SimLoop:
         duration_ms = int((settings.duration_s or self.scenario.duration_s) * 1000)
         if self.lockstep and settings.wait_for:
             self._wait_for_participants(settings.wait_for, settings.wait_timeout_s)
-        period_wall = settings.period_ms / 1000.0 / settings.speed
+        tick_ms = settings.period_ms * settings.steps_per_tick
+        period_wall = tick_ms / 1000.0 / settings.speed
         next_deadline = time.monotonic()
         last_progress = time.monotonic()
         events: list[pb.Event] = []
@@ -344,12 +369,13 @@ class SimLoop:
             while world.t_ms < duration_ms and not self.ctx.stopping.is_set():
                 self._publish(events)
                 tick = pb.ClockTick(
-                    tick=world.tick,
+                    tick=self._sent + 1,
                     sim_ms=world.t_ms,
-                    period_ms=settings.period_ms,
+                    period_ms=tick_ms,
                     lockstep=self.lockstep,
                 )
                 self.ctx.bus.publish(self.keys.clock_tick(), tick, QoS.COMMAND)
+                self._sent = tick.tick
                 if self.lockstep:
                     self._await_acks(tick)
                 else:
@@ -366,19 +392,20 @@ class SimLoop:
                             next_deadline = time.monotonic()  # do not catch up forever
                 with self._world_lock:
                     self._apply_inputs()
-                    out = world.step()
-                events = out.events
-                for order in out.orders:
-                    self.ctx.bus.publish(self.keys.orders_new(), order, QoS.COMMAND)
-                for assignment in out.assignments:
-                    self.ctx.bus.publish(
-                        self.keys.human_assignment(assignment.human_id), assignment, QoS.COMMAND
-                    )
-                if self.recorder:
-                    self.recorder.cycle(
-                        [*events, *self.foreign_events], self.hir_reports, self.applied_plans
-                    )
-                self.foreign_events, self.hir_reports, self.applied_plans = [], [], []
+                events = []
+                for step in range(settings.steps_per_tick):
+                    with self._world_lock:
+                        out = world.step()
+                    events.extend(out.events)
+                    self._publish_step(out)
+                    if world.t_ms >= duration_ms:
+                        break
+                    if step < settings.steps_per_tick - 1:
+                        # The workers' positions at every step, not only at ticks: intention
+                        # recognition's deviation rule counts cycles of the world's period.
+                        self.ctx.bus.publish(
+                            self.keys.human_states(), world.human_states(), self.state_qos
+                        )
                 if time.monotonic() - last_progress > 10.0:
                     last_progress = time.monotonic()
                     self.ctx.log.info(
@@ -405,10 +432,23 @@ class SimLoop:
         )
         return 0
 
+    def _publish_step(self, out: StepOutput) -> None:
+        """What one world step released at once (orders, assignments) and its record line."""
+        for order in out.orders:
+            self.ctx.bus.publish(self.keys.orders_new(), order, QoS.COMMAND)
+        for assignment in out.assignments:
+            self.ctx.bus.publish(
+                self.keys.human_assignment(assignment.human_id), assignment, QoS.COMMAND
+            )
+        if self.recorder:
+            self.recorder.cycle(
+                [*out.events, *self.foreign_events], self.hir_reports, self.applied_plans
+            )
+        self.foreign_events, self.hir_reports, self.applied_plans = [], [], []
+
     def _publish(self, events: list[pb.Event]) -> None:
         bus, keys, world = self.ctx.bus, self.keys, self.world
         world.counters.bus_rejects = bus.stats.get("rejected")
-        self._tick = world.tick
         bus.publish(keys.robot_states(), world.robot_states(), self.state_qos)
         bus.publish(keys.human_states(), world.human_states(), self.state_qos)
         for event in events:
@@ -451,7 +491,7 @@ class SimLoop:
             if isinstance(item.message, pb.TickAck):
                 if item.message.tick == _MEMBERSHIP_CHANGED or not self.lockstep:
                     continue  # a real-time clock waits for nobody: kept, they would pile up
-                if item.message.tick > self.world.tick:
+                if item.message.tick > self._sent:
                     # Nobody can acknowledge a tick not yet sent: kept, it would stay forever.
                     self.ctx.bus.stats.reject("future_ack")
                     continue

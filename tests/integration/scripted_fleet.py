@@ -3,7 +3,8 @@
 It takes part in the lockstep clock as ``fleet-script``; at tick 5 it reads the world state
 (the late joiner's query), then sends robot ``r001`` a kinematically timed plan along the
 shortest path to ``--goal`` starting 300 ms after that tick, prints the plan as JSON, and
-keeps acknowledging ticks until the run ends.
+keeps acknowledging ticks until the run ends. With ``--log-ticks`` it also prints, for each
+tick, its number, sim time and period and how many robot and worker states came with it.
 """
 
 from __future__ import annotations
@@ -29,18 +30,34 @@ def main() -> int:
     parser.add_argument("--site", required=True)
     parser.add_argument("--goal", required=True)
     parser.add_argument("--until-ms", type=int, required=True)
+    parser.add_argument("--log-ticks", action="store_true")
     args = parser.parse_args()
     layout = load_layout("default")
     settings = ServiceSettings(site=args.site, connect=[args.connect], instance="script")
     with service_context("fleet", settings) as ctx:
-        participant = LockstepParticipant(ctx.bus, "fleet-script")
+        inputs = (
+            [(ctx.keys.robot_states(), pb.RobotStates), (ctx.keys.human_states(), pb.HumanStates)]
+            if args.log_ticks
+            else []
+        )
+        participant = LockstepParticipant(ctx.bus, "fleet-script", inputs)
         participant.start()
         print(json.dumps({"ready": True}), flush=True)
         while not ctx.stopping.is_set():
             step = participant.next_tick(timeout=0.5)
             if step is None:
                 continue
-            tick, _inputs = step
+            tick, inputs = step
+            if args.log_ticks:
+                kinds = [type(item.message).__name__ for item in inputs]
+                line = {
+                    "tick": tick.tick,
+                    "sim_ms": tick.sim_ms,
+                    "period_ms": tick.period_ms,
+                    "robot_states": kinds.count("RobotStates"),
+                    "human_states": kinds.count("HumanStates"),
+                }
+                print(json.dumps(line), flush=True)
             if tick.tick == 5:
                 replies = ctx.bus.query(ctx.keys.rpc("world_state"), pb.WorldSnapshot)
                 snapshot = replies[0].message

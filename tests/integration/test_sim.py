@@ -16,8 +16,12 @@ GOAL = "n16_9"
 DURATION_S = 40
 
 
-def run_scripted(router: str, site: str, record: Path) -> tuple[list, list[dict]]:
-    """Run sim (lockstep) with the scripted fleet; returns the plan steps and record lines."""
+def run_scripted(
+    router: str, site: str, record: Path, *sim_args: str, ticks: list[dict] | None = None
+) -> tuple[list, list[dict]]:
+    """Run sim (lockstep) with the scripted fleet; returns the plan steps and record lines.
+
+    ``ticks``, when given, receives what the scripted fleet saw of each tick."""
     script = spawn(
         [
             sys.executable,
@@ -31,6 +35,7 @@ def run_scripted(router: str, site: str, record: Path) -> tuple[list, list[dict]
             GOAL,
             "--until-ms",
             str(10 * DURATION_S * 1000),  # outlives the run: a leaving participant is an event,
+            *(["--log-ticks"] if ticks is not None else []),
         ]
     )
     sim = spawn(
@@ -54,6 +59,7 @@ def run_scripted(router: str, site: str, record: Path) -> tuple[list, list[dict]
             "fleet-script",
             "--record",
             str(record),
+            *sim_args,
         )
     )
     try:
@@ -63,6 +69,8 @@ def run_scripted(router: str, site: str, record: Path) -> tuple[list, list[dict]
         stop(sim)
         script_out = stop(script)
     plan_lines = [json.loads(x) for x in script_out.splitlines() if x.startswith('{"plan"')]
+    if ticks is not None:
+        ticks.extend(json.loads(x) for x in script_out.splitlines() if x.startswith('{"tick"'))
     assert len(plan_lines) == 1, script_out
     lines = [json.loads(x) for x in record.read_text().splitlines()]
     return plan_lines[0]["plan"], lines
@@ -91,3 +99,31 @@ def test_robot_arrives_where_and_when_its_plan_says_and_runs_are_identical(route
     _, again = run_scripted(router, "simrun2", tmp_path / "two.jsonl")
     assert (tmp_path / "one.jsonl").read_bytes() == (tmp_path / "two.jsonl").read_bytes()
     assert len(again) == len(lines)
+
+
+def test_with_two_steps_per_tick_the_world_steps_at_10_hz_and_the_clock_ticks_at_5(
+    router, tmp_path
+):
+    ticks: list[dict] = []
+    args = ("--steps-per-tick", "2")
+    plan, lines = run_scripted(router, "simsteps", tmp_path / "steps.jsonl", *args, ticks=ticks)
+    # The clock: ticks numbered one by one, 200 ms apart, each saying so.
+    assert [t["tick"] for t in ticks] == list(range(len(ticks)))
+    assert [t["sim_ms"] for t in ticks] == [200 * k for k in range(len(ticks))]
+    assert {t["period_ms"] for t in ticks} == {200}
+    assert ticks[-1]["sim_ms"] >= (DURATION_S - 1) * 1000
+    # Robot states once a tick; the worker's after every world step (intention recognition
+    # counts its cycles in world steps).
+    assert all(t["robot_states"] == 1 for t in ticks[1:])
+    assert all(t["human_states"] == 2 for t in ticks[1:])
+    # The world itself: one record line per 100 ms step, and the plan still kept to the step.
+    cycles = lines[1:-1]
+    assert [c["t"] for c in cycles] == [100 * (k + 1) for k in range(len(cycles))]
+    assert len(cycles) == DURATION_S * 10
+    seen = {}
+    for line in cycles:
+        r001 = next(r for r in line["robots"] if r[0] == "r001")
+        seen.setdefault(r001[5], line["t"])
+    goal_enter = plan[-1][1]
+    assert goal_enter <= seen[GOAL] <= goal_enter + 300
+    assert lines[0]["steps_per_tick"] == 2 and lines[-1]["counters"]["collisions"] == 0

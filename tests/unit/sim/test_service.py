@@ -49,12 +49,11 @@ def test_the_record_holds_applied_plans_only_when_asked(tmp_path):
 
 def test_a_real_time_simulator_keeps_no_acknowledgements():
     """Nobody waits for them in real time: kept, they piled up for hours in the soak."""
-    from types import SimpleNamespace
 
     from services.sim.service import SimLoop
 
     loop = SimLoop.__new__(SimLoop)  # only the ack book is exercised
-    loop.world = SimpleNamespace(tick=5)
+    loop._sent = 5  # the last tick sent
     loop.acks, loop.pending = {}, []
     ack = Received(KEYS.clock_ack("fleet"), pb.TickAck(tick=4, participant="fleet"))
     loop.lockstep = False
