@@ -12,6 +12,12 @@ The simulator re-sends a tick it is still waiting on every second; :class:`Locks
 answers duplicates with an acknowledgement only, so that a participant that joined just as a
 tick went out cannot stall the clock.
 
+A lockstep tick carries the simulator's states and events of that tick (they go out on no
+other key: see ``ClockTick`` in the proto); :meth:`LockstepParticipant.next_tick` hands them
+over as inputs received on their usual keys, right after everything else that arrived
+before the tick, so a participant's code does not depend on how they travelled.
+:func:`tick_contents` does the same for anyone else who wants them (the gateway).
+
 Lockstep runs are reproducible as long as the set of participants does not change during the
 run: a participant leaving (its token vanishing) is an event at a wall-clock moment.
 """
@@ -21,9 +27,11 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Sequence
 
+import zenoh
 from google.protobuf.message import Message
 
 from services.common.bus import Accept, Bus, Inbox, QoS, Received
+from services.common.keys import Keys
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 
 MAX_TICK_JUMP = 600
@@ -87,6 +95,48 @@ class SimClock:
             return self._tick
 
 
+def tick_contents(tick: pb.ClockTick, keys: Keys) -> list[Received[Message]]:
+    """What a lockstep tick carries, as if received on the keys it would otherwise have gone
+    out on, in the simulator's order: the robots' states, the workers' states (one per world
+    step), the events. Empty for a tick that carries nothing (real time)."""
+    contents: list[Received[Message]] = []
+    if tick.HasField("robot_states"):
+        contents.append(Received(keys.robot_states(), tick.robot_states))
+    contents.extend(Received(keys.human_states(), states) for states in tick.human_states)
+    contents.extend(
+        Received(keys.events(event.WhichOneof("kind") or "unknown"), event) for event in tick.events
+    )
+    return contents
+
+
+def _carries(tick: pb.ClockTick) -> bool:
+    return tick.HasField("robot_states") or bool(tick.human_states) or bool(tick.events)
+
+
+class _Routes:
+    """Whether a participant's input routes take a (key, message) pair, as its subscriber
+    would (the first route whose key expression includes the key decides), cached per key:
+    the keys a tick carries are few, and matching a key expression is a call into zenoh."""
+
+    def __init__(self, routes: Sequence[tuple[str, Accept]]) -> None:
+        self._routes = [(zenoh.KeyExpr(pattern), accept) for pattern, accept in routes]
+        self._by_key: dict[str, tuple[bool, Accept]] = {}
+
+    def take(self, item: Received[Message]) -> bool:
+        """Whether ``item`` is one of this participant's inputs."""
+        found = self._by_key.get(item.key)
+        if found is None:
+            key = zenoh.KeyExpr(item.key)
+            accepts = [accept for pattern, accept in self._routes if pattern.includes(key)]
+            found = self._by_key[item.key] = (bool(accepts), accepts[0] if accepts else None)
+        routed, accept = found
+        if not routed:
+            return False
+        if accept is None:
+            return True
+        return isinstance(item.message, accept if isinstance(accept, type) else tuple(accept))
+
+
 _WAKE: Received[Message] = Received("", pb.ClockTick())
 """Put into a participant's inbox by :meth:`LockstepParticipant.wake` (compared by identity)."""
 
@@ -106,6 +156,7 @@ class LockstepParticipant:
         self.name = name
         self.inputs = list(inputs)
         self.clock = SimClock()
+        self._routes = _Routes(self.inputs)
         self._inbox: Inbox[Received[Message]] = Inbox(maxlen=1_000_000)
         self._pending: list[Received[Message]] = []
         self._acked = -1
@@ -143,6 +194,9 @@ class LockstepParticipant:
                 if not message.lockstep:
                     message, later = self._catch_up(message)
                 inputs, self._pending = self._pending, later
+                if _carries(message):
+                    contents = tick_contents(message, self.bus.keys)
+                    inputs.extend(item for item in contents if self._routes.take(item))
                 return message, inputs
             if self.clock.implausible > implausible:
                 self.bus.stats.reject("implausible_tick")

@@ -131,8 +131,11 @@ class PlannerConfig:
     """Robots added to the replanned set per repair iteration."""
     repair_iterations: int = 3
     """Repair iterations (the replanned set grows by ``repair_k`` each time)."""
-    repair_budget_s: float = 0.1
-    """Wall-clock budget of one repair, seconds."""
+    repair_expansions: int = 20_000
+    """Search budget of one repair: states expanded over all its plans. Counted, not timed
+    (it was 0.1 s of wall clock), so that a repair, and so a lockstep run, does not depend on
+    the machine's speed or load: under load the wall-clock budget cut repairs at different
+    points, and the same seed gave different runs."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -1127,7 +1130,7 @@ class ReservationTable:
         """The plan for ``request`` against the table (see the module docstring); nothing is
         written. The owner's own reservations and ``request.ignore_owners`` do not bind it.
         Raises :class:`NoPlan` when there is none within the budget."""
-        return self._plan(request, None)
+        return self._plan(request)
 
     def free_optimum(self, request: PlanRequest) -> tuple[int, tuple[Step, ...]]:
         """The reservation-free travel time (ms) and steps of ``request``: no other robots,
@@ -1168,10 +1171,23 @@ class ReservationTable:
             request.slow,
         )
 
-    def _plan(self, request: PlanRequest, deadline: float | None) -> Plan:
-        query = self.query(request, deadline)
-        free_ms = self._free_timing(query)[0]
-        timed = timed_route(self.model, self.windows(request), query, self.config.route_speeds)
+    def _plan(self, request: PlanRequest, budget: _Budget | None = None) -> Plan:
+        query = self.query(request)
+        free_ms = self._free_timing(query)[0]  # with the request's own budget (it is cached)
+        if budget is not None:
+            if budget.left <= 0:
+                raise NoPlan(request.owner, "repair budget exhausted")
+            query = dataclasses.replace(
+                query, max_expansions=min(query.max_expansions, budget.left)
+            )
+        try:
+            timed = timed_route(self.model, self.windows(request), query, self.config.route_speeds)
+        except NoPlan as exc:
+            if budget is not None:
+                budget.left -= max(exc.expansions, 1)
+            raise
+        if budget is not None:
+            budget.left -= max(timed.expansions, 1)
         return Plan(
             owner=request.owner,
             steps=tuple(_steps(timed, query, request.start_action, request.goal_action)),
@@ -1386,7 +1402,7 @@ class ReservationTable:
         plan: Plan | None = None
         failure: NoPlan | None = None
         try:
-            plan = self._plan(request, None)
+            plan = self._plan(request)
             self.reserve(plan)
         except NoPlan as exc:
             failure = exc
@@ -1426,21 +1442,21 @@ class ReservationTable:
         self, request: PlanRequest, current: Plan | None, protected: frozenset[str], now_ms: int
     ) -> Plan | None:
         config = self.config
-        deadline = time.perf_counter() + config.repair_budget_s
+        budget = _Budget(config.repair_expansions)
         try:
             _, footprint = self.free_optimum(request)
         except NoPlan:
             return current
         tried: set[tuple[str, ...]] = set()
         for iteration in range(1, config.repair_iterations + 1):
-            if time.perf_counter() > deadline:
+            if budget.left <= 0:
                 break
             ranked = self.influencers(footprint, request.owner, protected, now_ms)
             victims = tuple(ranked[: iteration * config.repair_k])
             if not victims or victims in tried:
                 break
             tried.add(victims)
-            better = self._replan_with(request, current, victims, now_ms, deadline)
+            better = self._replan_with(request, current, victims, now_ms, budget)
             if better is not None:
                 current = better
                 if current.cost_ms <= config.repair_factor * current.free_optimum_ms:
@@ -1480,7 +1496,7 @@ class ReservationTable:
         current: Plan | None,
         victims: Sequence[str],
         now_ms: int,
-        deadline: float,
+        budget: _Budget,
     ) -> Plan | None:
         """Replan ``victims`` after the new robot; commit and return its plan if the sum of
         arrival times drops, else restore the table and return None."""
@@ -1494,16 +1510,16 @@ class ReservationTable:
         best: list[Plan] | None = None
         first: Plan | None = None
         try:
-            first = self._plan(request, deadline)
+            first = self._plan(request, budget)
         except NoPlan:
             first = None
         if first is not None:
             self.reserve(first)
             for order in _orders(saved):
-                plans = self._replan_in_order(order, now_ms, deadline)
+                plans = self._replan_in_order(order, now_ms, budget)
                 if plans is not None and (best is None or _arrivals(plans) < _arrivals(best)):
                     best = plans
-                if time.perf_counter() > deadline:
+                if budget.left <= 0:
                     break
             self.release(request.owner)
         if first is not None and best is not None and first.arrival_ms + _arrivals(best) < before:
@@ -1517,14 +1533,14 @@ class ReservationTable:
         return None
 
     def _replan_in_order(
-        self, order: Sequence[Plan], now_ms: int, deadline: float
+        self, order: Sequence[Plan], now_ms: int, budget: _Budget
     ) -> list[Plan] | None:
         """Plan each of ``order`` again in turn; the table is left as found."""
         made: list[Plan] = []
         try:
             for old in order:
                 again = dataclasses.replace(old.request, start_ms=max(old.request.start_ms, now_ms))
-                plan = self._plan(again, deadline)
+                plan = self._plan(again, budget)
                 self.reserve(plan)
                 made.append(plan)
         except NoPlan:
@@ -1533,6 +1549,13 @@ class ReservationTable:
             for plan in made:
                 self.release(plan.owner)
         return made
+
+
+@dataclass(slots=True)
+class _Budget:
+    """What is left of a repair's search budget (states to expand)."""
+
+    left: int
 
 
 def _arrivals(plans: Iterable[Plan]) -> int:

@@ -4,10 +4,11 @@
 meanwhile; ``/readyz`` says 503 until the router answers), then:
 
 * subscribes to orders, order statuses, assignments, events, robot and worker states, plans,
-  instructions and HIR reports. Zenoh callbacks only decode (in :meth:`Bus.subscribe`, which
-  logs, counts and drops anything malformed) and put the message into an :class:`Inbox`;
-  the worker thread takes it from there and hands it to :class:`Ingest` (database writes
-  never happen on a zenoh thread);
+  instructions and HIR reports, and to clock ticks (a lockstep tick carries the simulator's
+  states and events: :func:`services.common.clock.tick_contents`; each tick once). Zenoh
+  callbacks only decode (in :meth:`Bus.subscribe`, which logs, counts and drops anything
+  malformed) and put the message into an :class:`Inbox`; the worker thread takes it from
+  there and hands it to :class:`Ingest` (database writes never happen on a zenoh thread);
 * publishes what the HTTP handlers submit (orders, cancellations, assignments, robot
   commands) from the worker thread, in submission order, retrying while the bus is down;
 * serves ``@rpc/open_orders`` (an :class:`pb.OrderList` of the open orders, which a
@@ -37,6 +38,7 @@ import zenoh
 from google.protobuf.message import Message
 
 from services.common.bus import Bus, BusInputs, Inbox, QoS, Received, open_session, zenoh_config
+from services.common.clock import SimClock, tick_contents
 from services.common.keys import Keys
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import ServiceContext
@@ -65,6 +67,7 @@ def bus_inputs(keys: Keys) -> BusInputs:
             (keys.plan(), pb.TimedPlan),
             (keys.human_instruction(), pb.HumanInstruction),
             (keys.hir(), pb.HirReport),
+            (keys.clock_tick(), pb.ClockTick),
         ),
         serves=((keys.rpc("open_orders"), None),),
     )
@@ -107,6 +110,7 @@ class BusBridge:
         self._store: Store | None = None
         self._reconcile_at: float | None = None
         self._publish_errors = 0
+        self._clock = SimClock()  # to take each lockstep tick's contents once (ticks are re-sent)
 
     # the Bridge interface ----------------------------------------------------------------
     def start(self, ingest: Ingest, store: Store) -> None:
@@ -219,6 +223,12 @@ class BusBridge:
             self._apply(reply)
 
     def _apply(self, received: Received[Message]) -> None:
+        message = received.message
+        if isinstance(message, pb.ClockTick):
+            if self._clock.update(message):
+                for item in tick_contents(message, self.keys):
+                    self._apply(item)
+            return
         assert self._ingest is not None
         try:
             self._ingest.handle(received.message)

@@ -20,9 +20,11 @@ halves what a run costs; ``aisle experiment`` uses it (see its ``--steps-per-tic
 Tick numbers count ticks (0, 1, 2 ...), not world steps; a tick's ``period_ms`` is the time
 between two ticks.
 
-In lockstep every publication uses the reliable, blocking, high-priority profile, so a
-participant has the states of tick *k* before tick *k* itself. Robots stop where they are
-when the last ``fleet`` liveliness token disappears (fail safe).
+In lockstep the states and events of tick *k* travel inside tick *k* (see ``ClockTick``;
+:meth:`services.common.clock.LockstepParticipant.next_tick` hands them over as inputs), and
+every other publication uses the reliable, blocking, high-priority profile, so a participant
+has the orders and assignments released before tick *k* by the time tick *k* arrives.
+Robots stop where they are when the last ``fleet`` liveliness token disappears (fail safe).
 """
 
 from __future__ import annotations
@@ -295,12 +297,12 @@ class SimLoop:
         # cost more than the rest of the cycle on large layouts.
         self._world_lock = threading.Lock()
         self._sent = -1  # the number of the last clock tick sent
+        self._step_humans: list[pb.HumanStates] = []  # lockstep: between ticks, for the next
         # Real-time clock health: a cycle overruns when its work (publishing, inputs, the
         # step) ends after the next cycle's wall-clock deadline.
         self.cycles = self.overruns = self.resyncs = 0
         self.max_late_s = 0.0
-        self.state_qos = QoS.COMMAND if self.lockstep else QoS.STREAM
-        self.event_qos = QoS.COMMAND if self.lockstep else QoS.EVENT
+        self.state_qos, self.event_qos = QoS.STREAM, QoS.EVENT  # real time (lockstep: in ticks)
         self.recorder = (
             Recorder(settings.record, world, scenario, settings.clock, settings.steps_per_tick)
             if settings.record
@@ -367,15 +369,7 @@ class SimLoop:
         events: list[pb.Event] = []
         try:
             while world.t_ms < duration_ms and not self.ctx.stopping.is_set():
-                self._publish(events)
-                tick = pb.ClockTick(
-                    tick=self._sent + 1,
-                    sim_ms=world.t_ms,
-                    period_ms=tick_ms,
-                    lockstep=self.lockstep,
-                )
-                self.ctx.bus.publish(self.keys.clock_tick(), tick, QoS.COMMAND)
-                self._sent = tick.tick
+                tick = self._publish(events, tick_ms)
                 if self.lockstep:
                     self._await_acks(tick)
                 else:
@@ -403,9 +397,12 @@ class SimLoop:
                     if step < settings.steps_per_tick - 1:
                         # The workers' positions at every step, not only at ticks: intention
                         # recognition's deviation rule counts cycles of the world's period.
-                        self.ctx.bus.publish(
-                            self.keys.human_states(), world.human_states(), self.state_qos
-                        )
+                        if self.lockstep:
+                            self._step_humans.append(world.human_states())
+                        else:
+                            self.ctx.bus.publish(
+                                self.keys.human_states(), world.human_states(), self.state_qos
+                            )
                 if time.monotonic() - last_progress > 10.0:
                     last_progress = time.monotonic()
                     self.ctx.log.info(
@@ -419,7 +416,7 @@ class SimLoop:
                             "collisions": world.counters.collisions,
                         },
                     )
-            self._publish(events)
+            self._publish(events, tick_ms)  # the last states and events (nobody waits)
         finally:
             if self.recorder:
                 self.recorder.close()
@@ -446,13 +443,29 @@ class SimLoop:
             )
         self.foreign_events, self.hir_reports, self.applied_plans = [], [], []
 
-    def _publish(self, events: list[pb.Event]) -> None:
+    def _publish(self, events: list[pb.Event], tick_ms: int) -> pb.ClockTick:
+        """Publish the world's states, the events since the last tick and the next tick
+        (returned): in lockstep all in the tick, in real time each on its own key."""
         bus, keys, world = self.ctx.bus, self.keys, self.world
         world.counters.bus_rejects = bus.stats.get("rejected")
-        bus.publish(keys.robot_states(), world.robot_states(), self.state_qos)
-        bus.publish(keys.human_states(), world.human_states(), self.state_qos)
-        for event in events:
-            bus.publish(keys.events(event.WhichOneof("kind") or "unknown"), event, self.event_qos)
+        tick = pb.ClockTick(
+            tick=self._sent + 1, sim_ms=world.t_ms, period_ms=tick_ms, lockstep=self.lockstep
+        )
+        if self.lockstep:
+            tick.robot_states.CopyFrom(world.robot_states())
+            tick.human_states.extend([*self._step_humans, world.human_states()])
+            tick.events.extend(events)
+        else:
+            bus.publish(keys.robot_states(), world.robot_states(), self.state_qos)
+            bus.publish(keys.human_states(), world.human_states(), self.state_qos)
+            for event in events:
+                bus.publish(
+                    keys.events(event.WhichOneof("kind") or "unknown"), event, self.event_qos
+                )
+        self._step_humans = []
+        bus.publish(keys.clock_tick(), tick, QoS.COMMAND)
+        self._sent = tick.tick
+        return tick
 
     def _apply_inputs(self) -> None:
         world = self.world

@@ -73,3 +73,58 @@ def test_only_lockstep_ticks_are_acknowledged_on_the_bus() -> None:
     assert bus.published == [], "a real-time tick waits for nobody: no acknowledgement"
     participant.ack(pb.ClockTick(tick=2, sim_ms=200, lockstep=True))
     assert [m.tick for _k, m in bus.published] == [2]  # type: ignore[attr-defined]
+
+
+def test_a_lockstep_tick_hands_over_what_it_carries_after_what_came_before_it() -> None:
+    bus = _Publishes()
+    keys = bus.keys
+    routes = [
+        (keys.clock_tick(), pb.ClockTick),
+        (keys.robot_states(), pb.RobotStates),
+        (keys.events("rack_delivered"), pb.Event),
+        (keys.orders_new(), pb.Order),
+    ]
+    participant = LockstepParticipant(bus=bus, name="fleet", inputs=routes)  # type: ignore[arg-type]
+    order = Received(keys.orders_new(), pb.Order(id="o1"))
+    participant._inbox.put(order)
+    tick = pb.ClockTick(tick=1, sim_ms=200, period_ms=200, lockstep=True)
+    tick.robot_states.sim_ms = 200
+    tick.human_states.add(sim_ms=100)  # not one of this participant's inputs
+    tick.human_states.add(sim_ms=200)
+    tick.events.add(sim_ms=150).rack_delivered.robot_id = "r1"
+    tick.events.add(sim_ms=150).encounter.robot_id = "r2"  # nor is this
+    participant._inbox.put(Received(keys.clock_tick(), tick))
+    step = participant.next_tick(timeout=0)
+    assert step is not None
+    _tick, inputs = step
+    assert [item.key for item in inputs] == [
+        keys.orders_new(),
+        keys.robot_states(),
+        keys.events("rack_delivered"),
+    ]
+    assert inputs[1].message.sim_ms == 200 and inputs[2].message.rack_delivered.robot_id == "r1"
+    # Re-sent (not yet acknowledged), the same tick is a duplicate: nothing handed over twice.
+    participant._inbox.put(Received(keys.clock_tick(), tick))
+    assert participant.next_tick(timeout=0) is None
+    assert [m.tick for _k, m in bus.published] == []  # type: ignore[attr-defined]
+
+
+def test_tick_contents_keep_the_simulators_order() -> None:
+    from services.common.clock import tick_contents
+    from services.common.keys import Keys
+
+    keys = Keys("test")
+    tick = pb.ClockTick(tick=3, lockstep=True)
+    assert tick_contents(tick, keys) == []
+    tick.robot_states.sim_ms = 600
+    tick.human_states.add(sim_ms=500)
+    tick.human_states.add(sim_ms=600)
+    tick.events.add(sim_ms=550).safety_stop.robot_id = "r1"
+    contents = tick_contents(tick, keys)
+    assert [item.key for item in contents] == [
+        keys.robot_states(),
+        keys.human_states(),
+        keys.human_states(),
+        keys.events("safety_stop"),
+    ]
+    assert [item.message.sim_ms for item in contents] == [600, 500, 600, 550]

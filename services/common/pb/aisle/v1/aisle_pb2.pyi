@@ -162,16 +162,22 @@ HEALTH_STATUS_DEGRADED: HealthStatus
 HEALTH_STATUS_FAILING: HealthStatus
 
 class ClockTick(_message.Message):
-    __slots__ = ("tick", "sim_ms", "period_ms", "lockstep")
+    __slots__ = ("tick", "sim_ms", "period_ms", "lockstep", "robot_states", "human_states", "events")
     TICK_FIELD_NUMBER: _ClassVar[int]
     SIM_MS_FIELD_NUMBER: _ClassVar[int]
     PERIOD_MS_FIELD_NUMBER: _ClassVar[int]
     LOCKSTEP_FIELD_NUMBER: _ClassVar[int]
+    ROBOT_STATES_FIELD_NUMBER: _ClassVar[int]
+    HUMAN_STATES_FIELD_NUMBER: _ClassVar[int]
+    EVENTS_FIELD_NUMBER: _ClassVar[int]
     tick: int
     sim_ms: int
     period_ms: int
     lockstep: bool
-    def __init__(self, tick: _Optional[int] = ..., sim_ms: _Optional[int] = ..., period_ms: _Optional[int] = ..., lockstep: _Optional[bool] = ...) -> None: ...
+    robot_states: RobotStates
+    human_states: _containers.RepeatedCompositeFieldContainer[HumanStates]
+    events: _containers.RepeatedCompositeFieldContainer[Event]
+    def __init__(self, tick: _Optional[int] = ..., sim_ms: _Optional[int] = ..., period_ms: _Optional[int] = ..., lockstep: _Optional[bool] = ..., robot_states: _Optional[_Union[RobotStates, _Mapping]] = ..., human_states: _Optional[_Iterable[_Union[HumanStates, _Mapping]]] = ..., events: _Optional[_Iterable[_Union[Event, _Mapping]]] = ...) -> None: ...
 
 class TickAck(_message.Message):
     __slots__ = ("tick", "participant")
