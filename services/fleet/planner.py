@@ -131,11 +131,13 @@ class PlannerConfig:
     """Robots added to the replanned set per repair iteration."""
     repair_iterations: int = 3
     """Repair iterations (the replanned set grows by ``repair_k`` each time)."""
-    repair_expansions: int = 20_000
+    repair_expansions: int = 4_000
     """Search budget of one repair: states expanded over all its plans. Counted, not timed
     (it was 0.1 s of wall clock), so that a repair, and so a lockstep run, does not depend on
     the machine's speed or load: under load the wall-clock budget cut repairs at different
-    points, and the same seed gave different runs."""
+    points, and the same seed gave different runs. 4,000 is about what 0.1 s allowed (about
+    32,000 states a second in a 300 s experiment run; repairs used 134 on average, 4,471 at
+    most)."""
 
 
 @dataclass(frozen=True, slots=True)

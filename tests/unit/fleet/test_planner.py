@@ -765,6 +765,20 @@ def test_repair_replans_the_robot_in_the_way_when_the_total_drops():
     assert overlaps(plans, table.graph, 500) == []
 
 
+def test_the_repair_budget_is_counted_in_states_not_seconds():
+    """A repair gets so many expanded states, whatever the machine's speed or load (a
+    wall-clock budget made lockstep runs differ from one run to the next under load)."""
+    outcomes = []
+    for budget in (1, 4_000):
+        table = corridor_table(margin_ms=500, repair_expansions=budget)
+        blocking_parker(table)
+        plan = table.plan_and_reserve("r2", "a0", "a9", 0)
+        outcomes.append(plan.cost_ms == plan.free_optimum_ms)
+    # One state is not enough to replan anyone: r2 waits for the parked robot. The default
+    # budget replans the parker out of the way, as in the test above.
+    assert outcomes == [False, True]
+
+
 def test_repair_never_moves_protected_or_moving_robots():
     table = corridor_table(margin_ms=500)
     blocking_parker(table)
