@@ -105,6 +105,7 @@ class Options:
     speed: float = 1.0  # sim seconds per wall second (the soak runs at 10)
     stuck_s: float = 120.0  # a robot holding a job and still for longer (sim s) is stuck
     interrupt: str = "near"  # hap --interrupt: "near" (robots near the worker) or "all"
+    steps_per_tick: int = 1  # sim --steps-per-tick: the services act every N 100 ms steps
     out: str = ""  # result file; default benchmarks/results/scale.json
     keep: str = ""  # keep each run's folder (service logs, scenario, layout) under this one
 
@@ -372,6 +373,7 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         wait_for_port(http_port, 60.0)
         sim_args = ["sim", "--scenario", str(scenario_path), "--clock", "realtime"]
         sim_args += ["--speed", str(options.speed), "--human-plans", "hap"]
+        sim_args += ["--steps-per-tick", str(options.steps_per_tick)]
         sim = _spawn("sim", sim_args, workdir, env)
         children.insert(0, sim)
         return _measure(monitor, children, sim, robots, rate, options)

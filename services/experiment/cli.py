@@ -71,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=2,
         help="world steps (100 ms) per clock tick: the services act every N steps "
-        "(%(default)s: 5 Hz control over 10 Hz physics; 1: 10 Hz, about 1.5 x the cost)",
+        "(%(default)s: 5 Hz control over 10 Hz physics; 1: 10 Hz, about 1.3 x the CPU)",
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for the results")
 

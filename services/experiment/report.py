@@ -232,6 +232,57 @@ def changes_table(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+ENCOUNTERS_WELL_BELOW = 0.5
+""""Well below" in the issue's bar, read as: PHIR's encounters per minute with one worker at
+most half of NHIR's (the paper's are 9 % of NHIR's)."""
+
+
+def verdict(rows: list[dict[str, Any]]) -> list[tuple[str, bool | None]]:
+    """The paper's qualitative result, claim by claim, on our means: PHIR at least NHIR and
+    at least SHIR on human and on total deliveries, with one and with three workers, and
+    PHIR's encounters with one worker well below NHIR's (:data:`ENCOUNTERS_WELL_BELOW`).
+    None where a mode or worker count is missing."""
+    claims: list[tuple[str, bool | None]] = []
+    for humans in (1, 3):
+        for metric, name in (("human_deliveries", "human"), ("total_deliveries", "total")):
+            phir = stat(rows, humans, "phir", metric)
+            for other in ("nhir", "shir"):
+                base = stat(rows, humans, other, metric)
+                holds = None if phir is None or base is None else phir.mean >= base.mean
+                label = f"PHIR ≥ {other.upper()} on {name} deliveries, {humans_label(humans)}"
+                claims.append((label, holds))
+    phir, nhir = (
+        stat(rows, 1, "phir", "encounters_per_min"),
+        stat(rows, 1, "nhir", "encounters_per_min"),
+    )
+    holds = None if phir is None or nhir is None else phir.mean <= ENCOUNTERS_WELL_BELOW * nhir.mean
+    claims.append(
+        (
+            f"PHIR's encounters at most {ENCOUNTERS_WELL_BELOW * 100:.0f} % of NHIR's, one human",
+            holds,
+        )
+    )
+    return claims
+
+
+def verdict_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The verdict as a table, with how many claims hold."""
+    claims = verdict(rows)
+    known = [holds for _label, holds in claims if holds is not None]
+    lines = [
+        f"The paper's result, claim by claim, on our means: {sum(known)} of {len(claims)} hold"
+        + (f" ({len(claims) - len(known)} not measured)." if len(known) < len(claims) else ".")
+        + ' Where they do not, the causes we found are in the README ("What we measure, and '
+        'where it differs from the paper"); the measures behind them are under Other measures.',
+        "",
+        "| claim | holds |",
+        "|---|---|",
+    ]
+    text = {True: "yes", False: "**no**", None: "not measured"}
+    lines += [f"| {label} | {text[holds]} |" for label, holds in claims]
+    return lines
+
+
 def ours_table(rows: list[dict[str, Any]], mode: str) -> list[str]:
     """Our improvement against PHIR on the same job sets (paired), for the metrics of
     :data:`CHANGES`; empty when the runs do not include ``mode``."""
@@ -450,6 +501,10 @@ def render_markdown(rows: list[dict[str, Any]], config: dict[str, Any] | None = 
         "−91 % with one human.",
         "",
         *changes_table(rows),
+        "",
+        "## Does it reproduce the paper?",
+        "",
+        *verdict_lines(rows),
         "",
         *ours_sections(rows),
         "## Safety",

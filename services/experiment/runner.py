@@ -103,8 +103,8 @@ class ExperimentConfig:
     stall_timeout_s: float = 180.0
     steps_per_tick: int = 2
     """World steps (100 ms) per clock tick: the services plan and act at 5 Hz over 10 Hz
-    physics (see :mod:`services.sim.service`); 1 runs everything at 10 Hz, at about 1.5
-    times the cost."""
+    physics (see :mod:`services.sim.service`); 1 runs everything at 10 Hz, at about 1.3
+    times the CPU."""
 
     def validate(self) -> None:
         """Raise ConfigError for values the runner cannot use."""

@@ -16,7 +16,8 @@ services see robot states and a tick, and act, every ``steps_per_tick`` periods.
 workers' states still go out after every step, so that intention recognition samples them
 at the world's period (its deviation rule counts those samples). Every tick costs
 each service a round of messages and work, so 2 (a 5 Hz control loop over 10 Hz physics)
-halves what a run costs; ``aisle experiment`` uses it (see its ``--steps-per-tick``).
+cost a quarter less CPU than 1 in the experiment's runs; ``aisle experiment`` uses it (see
+its ``--steps-per-tick``).
 Tick numbers count ticks (0, 1, 2 ...), not world steps; a tick's ``period_ms`` is the time
 between two ticks.
 

@@ -208,3 +208,24 @@ def test_a_mode_of_ours_has_its_column_without_a_paper_one_and_its_own_section(t
     assert (
         "Run in parts: nhir, phir (6 runs) in 10.0 min; phir-partial (3 runs) in 5.5 min." in text
     )
+
+
+def test_the_verdict_checks_each_of_the_papers_claims_on_our_means(out: Path):
+    from services.experiment.report import load_runs, verdict
+
+    rows = load_runs(out)  # PHIR ahead of both on every count, encounters at a tenth
+    assert [holds for _claim, holds in verdict(rows)] == [True] * 9
+    fewer = [r for r in rows if not (r["mode"] == "phir" and r["humans"] == 3)]
+    worse = [  # one worker: PHIR's human deliveries 9 a run, NHIR's 10 on average, SHIR's 8
+        {**r, "human_deliveries": 9, "total_deliveries": r["robot_deliveries"] + 9}
+        if r["mode"] == "phir" and r["humans"] == 1
+        else r
+        for r in fewer
+    ]
+    claims = dict(verdict(worse))
+    assert claims["PHIR ≥ NHIR on human deliveries, one human"] is False
+    assert claims["PHIR ≥ SHIR on human deliveries, one human"] is True
+    assert claims["PHIR ≥ NHIR on total deliveries, one human"] is True  # 65 against 64
+    assert claims["PHIR ≥ SHIR on human deliveries, three humans"] is None  # not measured
+    assert claims["PHIR's encounters at most 50 % of NHIR's, one human"] is True
+    assert "**no**" in render_markdown(worse) and "not measured" in render_markdown(worse)
