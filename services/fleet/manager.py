@@ -54,6 +54,7 @@ from services.fleet.planner import (
     Step,
     to_timed_plan,
 )
+from services.fleet.timeline import Kind
 
 log = logging.getLogger("aisle.fleet")
 
@@ -65,6 +66,7 @@ PRUNE_EVERY_MS = 5_000  # ... this often: pruning walks every timeline, and an i
 # ended in the past cannot conflict with a plan starting now, so doing it each 100 ms cycle
 # only cost time (a third of the fleet's CPU in an experiment run)
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
+_PHYSICAL = (Kind.PHYSICAL,)
 
 
 def _human_owner(human_id: str) -> str:
@@ -982,17 +984,19 @@ class FleetManager:
                 )
 
     def _owners_near(self, resource: str, start: int, end: int, exclude: str) -> list[str]:
-        """Owners with a reservation on ``resource`` or a conflicting one in [start, end)."""
-        near = {resource, *self.graph.conflicts.get(resource, ())}
-        margin = self.config.planner.margin_ms
-        found = []
-        for owner, plan in self.table.plans.items():
-            if owner == exclude:
-                continue
-            for step in plan.steps:
-                if step.resource in near and step.enter_ms < end and step.exit_ms + margin > start:
-                    found.append(owner)
-                    break
+        """Owners with a reservation on ``resource`` or a conflicting one in [start, end).
+
+        A plan step ``[enter, exit)`` is reserved as ``[enter, exit + margin)`` on its
+        resource's physical timeline, so this reads the physical timelines of ``resource``
+        and its conflicting resources instead of scanning every plan (at 800 robots that
+        scan was a quarter of the fleet manager's time)."""
+        timelines, plans = self.table.timelines, self.table.plans
+        found: set[str] = set()
+        for near in (resource, *self.graph.conflicts.get(resource, ())):
+            for interval in timelines.overlapping(near, start, end, _PHYSICAL):
+                owner = interval.owner
+                if owner != exclude and owner in plans:
+                    found.add(owner)
         return sorted(found)
 
     def _keep_reserved(self, view: RobotView) -> None:

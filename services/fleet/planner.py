@@ -336,6 +336,10 @@ class MotionModel:
         self._allowed: dict[
             tuple[int, tuple[bool, ...], int | None], tuple[tuple[Transition, ...], ...]
         ] = {}
+        self._timing_moves: dict[
+            tuple[int, tuple[bool, ...], int | None, bool],
+            tuple[tuple[tuple[Transition, ...], ...], tuple[tuple[Transition, ...], ...]],
+        ] = {}
         self._distances: dict[str, dict[str, float]] = {}
 
     def _ms(self, seconds: float) -> int:
@@ -440,6 +444,24 @@ class MotionModel:
                 tuple(t for t in row if stoppable[t[0]] and t[0] != crawl) for row in table
             )
             self._allowed[key] = found
+        return found
+
+    def timing_moves(
+        self, lane: str, stoppable: Sequence[bool], crawl: int | None, from_rest: bool
+    ) -> tuple[tuple[tuple[Transition, ...], ...], tuple[tuple[Transition, ...], ...]]:
+        """The timing search's transitions over ``lane``, per level, as ``(loose, exact)``:
+        :meth:`allowed_moves`, only from rest if ``from_rest`` (a robot caught mid-lane),
+        and in ``loose`` without the full-rate transitions a robot off its exact speed
+        profile cannot take (cached: building them was a tenth of a large fleet's time)."""
+        table = self.moves[lane]
+        key = (id(table), tuple(stoppable), crawl, from_rest)
+        found = self._timing_moves.get(key)
+        if found is None:
+            allowed = self.allowed_moves(lane, stoppable, crawl)
+            if from_rest:
+                allowed = tuple(tuple(t for t in row if not t[0]) for row in allowed)
+            loose = tuple(tuple(t for t in row if not t[3]) for row in allowed)
+            found = self._timing_moves[key] = (loose, allowed)
         return found
 
     def stop_row(self, remaining: float) -> tuple[tuple[int, ...], tuple[bool, ...]]:
@@ -939,16 +961,14 @@ def retime(
         near = around[i]
         if near is None:
             lane, nxt = lanes[i], nodes[i + 1]
-            allowed = model.allowed_moves(lane, stops[i + 1][1], crawl)
-            if i == 0 and query.heading_to is not None:
-                # a robot caught mid-lane is timed from rest and stops at the lane's end
-                allowed = tuple(tuple(t for t in row if not t[0]) for row in allowed)
-            # Indexed by ``exact``: a robot off its profile cannot take full-rate transitions.
-            loose = tuple(tuple(t for t in row if not t[3]) for row in allowed)
+            # A robot caught mid-lane is timed from rest and stops at the lane's end. The
+            # pair is indexed by ``exact``: a robot off its profile cannot take full-rate
+            # transitions.
+            from_rest = i == 0 and query.heading_to is not None
             near = around[i] = (
                 (get(lane, False), get(lane, True)),
                 (get(nxt, False), get(nxt, True)),
-                (loose, allowed),
+                model.timing_moves(lane, stops[i + 1][1], crawl, from_rest),
             )
         lane_windows, node_windows, by_profile = near
         next_row = stops[i + 1][0]

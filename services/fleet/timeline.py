@@ -24,12 +24,16 @@ intervals of given owners (the agent being planned). :class:`Windows` stores the
 ``exit <= last`` for one window, i.e. ``exit + margin`` does not pass the gap's end.
 
 An owner index (``owner -> [(resource, kind, interval)]``) makes removing an owner's
-intervals O(plan length).
+intervals O(plan length), and an expiry heap (one entry per write: its end, the resources
+written, the owner) makes forgetting the past O(what ended), not O(resources in use): on a
+55k-node map with 800 robots, walking every timeline took 0.75 s per prune.
 """
 
 from __future__ import annotations
 
 import bisect
+import heapq
+import itertools
 from collections import defaultdict
 from collections.abc import Collection, Iterable, Iterator, Mapping
 from enum import StrEnum
@@ -126,10 +130,13 @@ class Timeline:
 
     def prune(self, before_ms: int) -> list[Interval]:
         """Drop the intervals that end at or before ``before_ms``; returns them."""
-        gone = [iv for iv in self._items if iv.end <= before_ms]
+        items = self._items
+        # Only intervals starting by ``before_ms`` can end by it: the sorted prefix.
+        prefix = bisect.bisect_left(items, (before_ms + 1,))
+        gone = [iv for iv in items[:prefix] if iv.end <= before_ms]
         if gone:
-            self._items = [iv for iv in self._items if iv.end > before_ms]
-            self._longest = max((iv.end - iv.start for iv in self._items), default=0)
+            items[:prefix] = [iv for iv in items[:prefix] if iv.end > before_ms]
+            self._longest = max((iv.end - iv.start for iv in items), default=0)
         return gone
 
     def __iter__(self) -> Iterator[Interval]:
@@ -200,6 +207,10 @@ class ResourceTimelines:
         self._plain: dict[str, Windows] = {}
         self._with_slow: dict[str, Windows] = {}
         self._used: dict[Kind, set[str]] = {kind: set() for kind in Kind}
+        # (end, tie-break, kind code, resources written, owner) per write, earliest end first.
+        # An entry can outlive its intervals (removed owners); prune skips what is gone.
+        self._expiry: list[tuple[int, int, int, Collection[str], str]] = []
+        self._writes = itertools.count()
 
     # writing -------------------------------------------------------------------------------
     def reserve(self, owner: str, resource: str, enter_ms: int, exit_ms: int) -> None:
@@ -245,34 +256,60 @@ class ResourceTimelines:
             del items[i]
             if not items:
                 used[kind].discard(resource)
+                del lines[resource, kind]
             if kind is not slow:
                 busy = all_busy[resource]
                 del busy[bisect_left(busy, interval)]
+                if not busy:
+                    del all_busy[resource]
                 plain.pop(resource, None)
             with_slow.pop(resource, None)
         return len(entries)
 
     def prune(self, before_ms: int) -> int:
-        """Forget every interval that ends at or before ``before_ms``; returns the count."""
-        gone: set[tuple[str, str, int, int, int]] = set()
-        for (resource, kind), line in self._lines.items():
+        """Forget every interval that ends at or before ``before_ms``; returns the count.
+
+        Only the timelines written by something that has ended since the last prune are
+        visited (the expiry heap); emptied timelines are dropped."""
+        expiry, lines, all_busy, entries = self._expiry, self._lines, self._busy, self._entries
+        due: set[tuple[str, Kind]] = set()
+        owners: set[str] = set()
+        while expiry and expiry[0][0] <= before_ms:
+            _end, _n, code, resources, owner = heapq.heappop(expiry)
+            kind = _KINDS[code]
+            due.update((resource, kind) for resource in resources)
+            owners.add(owner)
+        count = 0
+        for key in due:
+            line = lines.get(key)
+            if line is None:
+                continue
             dropped = line.prune(before_ms)
-            if dropped:
-                self._invalidate(resource)
-                if not len(line):
-                    self._used[kind].discard(resource)
-                code = _CODES[kind]
-                gone.update((iv.owner, resource, code, iv.start, iv.end) for iv in dropped)
-        for resource, busy in self._busy.items():
-            if busy and busy[0].start <= before_ms:
-                self._busy[resource] = [iv for iv in busy if iv.end > before_ms]
-        for owner in list(self._entries):
-            kept = [e for e in self._entries[owner] if (owner, *e) not in gone]
-            if kept:
-                self._entries[owner] = kept
-            else:
-                del self._entries[owner]
-        return len(gone)
+            if not dropped:
+                continue
+            count += len(dropped)
+            resource, kind = key
+            self._invalidate(resource)
+            if not len(line):
+                self._used[kind].discard(resource)
+                del lines[key]
+            busy = all_busy.get(resource)
+            if kind is not Kind.SLOW and busy:
+                busy = [iv for iv in busy if iv.end > before_ms]
+                if busy:
+                    all_busy[resource] = busy
+                else:
+                    del all_busy[resource]
+        # An entry goes exactly when its interval does: when it ends by ``before_ms``.
+        for owner in owners:
+            held = entries.get(owner)
+            if held is not None:
+                kept = [e for e in held if e[3] > before_ms]
+                if kept:
+                    entries[owner] = kept
+                else:
+                    del entries[owner]
+        return count
 
     def _add(self, resource: str, kind: Kind, interval: Interval) -> None:
         line = self._lines.get((resource, kind))
@@ -280,7 +317,11 @@ class ResourceTimelines:
             line = self._lines[resource, kind] = Timeline()
         line.add(interval)
         self._used[kind].add(resource)
-        self._entries[interval.owner].append((resource, _CODES[kind], interval.start, interval.end))
+        code = _CODES[kind]
+        self._entries[interval.owner].append((resource, code, interval.start, interval.end))
+        heapq.heappush(
+            self._expiry, (interval.end, next(self._writes), code, (resource,), interval.owner)
+        )
         if kind is not Kind.SLOW:
             busy = self._busy.get(resource)
             if busy is None:
@@ -289,7 +330,7 @@ class ResourceTimelines:
             self._plain.pop(resource, None)
         self._with_slow.pop(resource, None)
 
-    def _add_busy(self, resources: Iterable[str], kind: Kind, interval: Interval) -> None:
+    def _add_busy(self, resources: Collection[str], kind: Kind, interval: Interval) -> None:
         """:meth:`_add` of one busy (not slow) ``interval`` to each of ``resources``, in order
         (the same writes, with the lookups hoisted out of the loop: a reservation writes the
         conflicting timeline of every resource near the one reserved)."""
@@ -317,6 +358,8 @@ class ResourceTimelines:
             insort(busy, interval)
             plain.pop(resource, None)
             with_slow.pop(resource, None)
+        if resources:
+            heapq.heappush(self._expiry, (end, next(self._writes), code, resources, interval.owner))
 
     def _invalidate(self, resource: str) -> None:
         self._plain.pop(resource, None)

@@ -344,3 +344,38 @@ def test_the_fleet_builds_every_route_speeds_tables_at_start(layout):
     manager = FleetManager(layout)
     speeds = (*manager.config.planner.route_speeds, None)
     assert set(manager.model._adjacency) == set(speeds)
+
+
+def _owners_near_by_scan(fleet: FleetManager, resource: str, start: int, end: int, exclude: str):
+    """What ``_owners_near`` must return: every plan step on or next to ``resource``."""
+    near = {resource, *fleet.graph.conflicts.get(resource, ())}
+    margin = fleet.config.planner.margin_ms
+    return sorted(
+        owner
+        for owner, plan in fleet.table.plans.items()
+        if owner != exclude
+        and any(
+            s.resource in near and s.enter_ms < end and s.exit_ms + margin > start
+            for s in plan.steps
+        )
+    )
+
+
+def test_the_owners_near_a_resource_are_read_from_its_timelines(layout):
+    """``_owners_near`` reads the physical timelines (fast) and must find exactly the robots a
+    scan over every plan's steps finds, on every resource, at several moments of a busy run."""
+    scenario = generate_scenario(layout, 5, robots=10, humans=0, duration_s=120)
+    run = Run(layout, scenario)
+    resources = sorted(run.fleet.graph.lengths)
+    checked = found = 0
+    for t_ms in (20_000, 45_000, 70_000):
+        run.until(t_ms)
+        fleet = run.fleet
+        for i, resource in enumerate(resources[::3]):
+            start, end = t_ms + (i % 7) * 1000, t_ms + (i % 7) * 1000 + (i % 5 + 1) * 2000
+            exclude = f"r{i % 10 + 1:03d}"
+            expected = _owners_near_by_scan(fleet, resource, start, end, exclude)
+            assert fleet._owners_near(resource, start, end, exclude) == expected, resource
+            checked += 1
+            found += bool(expected)
+    assert checked > 100 and found > 20, (checked, found)

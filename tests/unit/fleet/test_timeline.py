@@ -110,6 +110,28 @@ def test_prune_forgets_the_past_only():
     assert len(store.entries("r1")) == 2 and store.entries("h") == []
 
 
+def test_a_long_run_keeps_only_the_timelines_in_use():
+    """Robots reserving, releasing and being pruned over an hour: the store holds timelines
+    (and expiry entries) for what is reserved now, not for every resource ever used."""
+    resources = sorted(CONFLICTS)
+    store = ResourceTimelines(CONFLICTS, margin_ms=100)
+    for minute in range(60):
+        t = minute * 60_000
+        for i, owner in enumerate(("r1", "r2", "r3")):
+            if (minute + i) % 2:
+                store.remove_owner(owner)  # replanned: its old intervals go at once
+            resource = resources[(minute + i) % len(resources)]
+            store.reserve(owner, resource, t + i * 1000, t + i * 1000 + 500)
+        store.block("human:h1", resources[minute % len(resources)], t, t + 2000)
+        store.prune(t - 10_000)
+    live = {(e.resource, e.kind) for o in store.owners() for e in store.entries(o)}
+    assert set(store._lines) == live, "emptied timelines are dropped"
+    assert set(store._busy) == {r for r, kind in live if kind is not Kind.SLOW}
+    assert len(store._expiry) <= 4 * 2 * 3, "ended writes leave the expiry heap"
+    ends = [e.interval.end for o in store.owners() for e in store.entries(o)]
+    assert ends and min(ends) > 59 * 60_000 - 10_000
+
+
 def operations(kinds: list[str], owners: list[str], max_size: int) -> st.SearchStrategy:
     """Lists of (kind, owner, resource, start, length) table operations."""
     return st.lists(
