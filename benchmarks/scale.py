@@ -512,7 +512,16 @@ def _figures(
         },
         "fleet": {
             k: health.get("fleet", {}).get(k)
-            for k in ("ticks_skipped", "plans", "jobs_kept", "queued_orders", "busy_robots")
+            for k in (
+                "ticks_skipped",
+                "plans",
+                "jobs_kept",
+                "queued_orders",
+                "busy_robots",
+                "short_cycles",
+                "deferred_robots",
+                "withdrawn_plans",
+            )
         },
         "peak_memory_mb": peak,
         "memory_mb": {

@@ -16,6 +16,12 @@ LIVE_ARGS: list[str] = []
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The fleet manager's own options."""
     parser.add_argument("--layout", help="warehouse layout, the simulator's (default 'default')")
+    parser.add_argument(
+        "--cycle-budget-ms",
+        type=float,
+        help="real time: wall time per cycle before the rest waits for the next (default 250; "
+        "0: none)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -24,6 +24,15 @@ Choices where the notes leave room:
   rejected or lost (``RESTART``); a failed robot's retry (``FAILED_RETRY``); robots moved
   by the repair step of the planner when planning another one (``NEW_JOB`` with a detail
   naming the robot it made room for).
+* **A cycle's budget** (real time only): with ``budget_s``, :meth:`FleetManager.step` stops
+  moving robots on, and assigning orders, once that much wall time is spent; every robot
+  still keeps its reservations. The next cycle starts with the robots not reached
+  (round-robin). Whatever a robot waits for (its next phase, a delay replan, a retry) is a
+  condition of its state, checked again each cycle, so deferring it loses nothing. The
+  robots then are planned from states at most a cycle old: an overloaded fleet that worked
+  through every robot in one cycle took seconds, and planned robots from where they had
+  been (the simulator rejected those plans, which made more work). Lockstep runs have no
+  budget: the simulator waits, and results must not depend on the machine.
 * **Goals are held, not forever**: a plan holds its goal for ``goal_hold_ms``; a robot that
   is still standing there when fewer than ``hold_refresh_ms`` remain gets its hold extended.
   Idle robots at chargers keep a rolling reservation of their charger.
@@ -173,6 +182,9 @@ class FleetManager:
         self.plans_made = 0
         self.withdrawn_plans = 0  # queued plans whose reservations were gone (see flush)
         self._holding = 0  # nesting of _hold_place replanning others
+        self._next_robot = 0  # where the next cycle starts (a budgeted cycle's round-robin)
+        self.deferred_robots = 0  # robots a budgeted cycle did not reach, summed over cycles
+        self.short_cycles = 0  # cycles cut short by their budget
         self._plan_ids = itertools.count(1)
         self._event_seq = itertools.count(1)
         self._out = Outbox()
@@ -515,16 +527,35 @@ class FleetManager:
         )
 
     # the cycle ----------------------------------------------------------------------------
-    def step(self, now_ms: int) -> Outbox:
-        """Advance the jobs and plans at sim time ``now_ms``; returns what to publish."""
+    def step(self, now_ms: int, budget_s: float | None = None) -> Outbox:
+        """Advance the jobs and plans at sim time ``now_ms``; returns what to publish.
+
+        ``budget_s``: wall time after which robots not reached yet, and queued orders, wait
+        for the next cycle (real time only; see "A cycle's budget" in the module docs).
+        """
         self.now_ms = now_ms
+        deadline = None if budget_s is None else time.perf_counter() + budget_s
         if now_ms - self._pruned_ms >= PRUNE_EVERY_MS or now_ms < self._pruned_ms:
             self._pruned_ms = now_ms
             self.table.prune(now_ms - PRUNE_KEEP_MS)
             self._retire_finished()
-        for view in self._robots():
-            self._progress(view)
-        self._assign()
+        # One lap over the robots and then the order queue (position ``count``), from where
+        # the last budgeted cycle stopped: the queue gets its turn once per lap, overloaded
+        # or not.
+        robots = self._robots()
+        count = len(robots)
+        first = self._next_robot % (count + 1)
+        for k in range(count + 1):
+            position = (first + k) % (count + 1)
+            if deadline is not None and k and time.perf_counter() > deadline:
+                self._next_robot = position
+                self.deferred_robots += count + 1 - k - (first + k <= count)
+                self.short_cycles += 1
+                break
+            if position == count:
+                self._assign(deadline)
+            else:
+                self._progress(robots[position])
         for view in self._robots():
             self._keep_reserved(view)
         return self.flush()
@@ -698,8 +729,9 @@ class FleetManager:
         view.evading = False
         self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail=f"{view.delay_ms} ms late")
 
-    def _assign(self) -> None:
-        """Travel-cost greedy: each queued order to the nearest available robot."""
+    def _assign(self, deadline: float | None = None) -> None:
+        """Travel-cost greedy: each queued order to the nearest available robot (until the
+        ``perf_counter`` deadline, if any: the rest wait in the queue)."""
         if not self.queue:
             return
         available = [
@@ -714,9 +746,13 @@ class FleetManager:
             self.queue,
             key=lambda oid: (-self.jobs[oid].order.priority, self.jobs[oid].order.created_ms),
         )
+        tried = 0
         for order_id in orders:
             if not available:
                 return
+            if deadline is not None and tried and time.perf_counter() > deadline:
+                return  # the rest wait for the next lap
+            tried += 1
             job = self.jobs[order_id]
             racks = (
                 [job.order.rack] if job.order.rack else list(self.layout.sku_index()[job.order.sku])

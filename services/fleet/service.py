@@ -42,6 +42,12 @@ class FleetSettings(ServiceSettings):
     world_timeout_s: float = Field(
         0, ge=0, description="give up if the simulator does not answer in this time (0: wait)"
     )
+    cycle_budget_ms: float = Field(
+        250,
+        ge=0,
+        description="real time only: wall time per cycle after which the robots not reached, "
+        "and queued orders, wait for the next cycle (0: no budget; lockstep never has one)",
+    )
 
 
 def bus_inputs(keys: Keys) -> BusInputs:
@@ -96,6 +102,8 @@ class FleetLoop:
             "ticks_skipped": self.participant.skipped,
             "ignored_states": manager.ignored_states,
             "withdrawn_plans": manager.withdrawn_plans,
+            "short_cycles": manager.short_cycles,
+            "deferred_robots": manager.deferred_robots,
         }
 
     def run(self) -> int:
@@ -140,7 +148,9 @@ class FleetLoop:
                 elif isinstance(message, pb.RobotCommand):
                     self._command(message)
             manager.observe(states, events)
-            self._publish(manager.step(int(tick.sim_ms)))
+            budget = self.settings.cycle_budget_ms / 1000
+            real_time_budget = budget if budget > 0 and not tick.lockstep else None
+            self._publish(manager.step(int(tick.sim_ms), real_time_budget))
             self.participant.ack(tick)
         return 0
 

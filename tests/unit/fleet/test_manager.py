@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 from collections import defaultdict
 
 import pytest
 
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.fleet import manager as manager_module
 from services.fleet.manager import FleetManager
 from services.fleet.planner import NoPlan
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
@@ -24,7 +26,14 @@ def layout():
 class Run:
     """World + FleetManager stepped together as the services do over the bus."""
 
-    def __init__(self, layout, scenario: Scenario, manager: FleetManager | None = None):
+    def __init__(
+        self,
+        layout,
+        scenario: Scenario,
+        manager: FleetManager | None = None,
+        budget_s: float | None = None,
+    ):
+        self.budget_s = budget_s
         self.world = World(layout, scenario)
         self.fleet = manager or FleetManager(layout, graph=self.world.graph)
         self.fleet.sync_world(self.world.snapshot())
@@ -36,7 +45,7 @@ class Run:
     def until(self, t_ms: int) -> None:
         while self.world.t_ms < t_ms:
             self.fleet.observe(self.world.robot_states(), self.events)
-            out = self.fleet.step(self.world.t_ms)
+            out = self.fleet.step(self.world.t_ms, self.budget_s)
             for status in out.statuses:
                 self.statuses[status.order_id].append(status)
             for command in out.commands:
@@ -379,3 +388,25 @@ def test_the_owners_near_a_resource_are_read_from_its_timelines(layout):
             checked += 1
             found += bool(expected)
     assert checked > 100 and found > 20, (checked, found)
+
+
+def test_a_budgeted_cycle_defers_robots_and_orders_to_the_next_round_robin(layout, monkeypatch):
+    """A wall clock that moves a second per reading and a 2.5 s budget: each cycle moves on
+    about two robots and no order while robots are left; every robot is still reached within
+    a few cycles, so every order gets done, without a collision."""
+    readings = itertools.count()
+    monkeypatch.setattr(manager_module.time, "perf_counter", lambda: float(next(readings)))
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R00{i + 1}") for i in range(4)]
+    run = Run(layout, few_robots(orders, robots=6), budget_s=2.5)
+    run.until(240_000)
+    fleet = run.fleet
+    assert fleet.short_cycles > 100 and fleet.deferred_robots >= 2 * fleet.short_cycles
+    for order in orders:
+        assert run.codes(order.id)[-1] == S.ORDER_STATUS_CODE_DONE, order.id
+    assert run.world.counters.collisions == 0 and run.rejected == 0
+
+
+def test_without_a_budget_every_robot_is_moved_on_each_cycle(layout):
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
+    run.until(60_000)
+    assert run.fleet.short_cycles == 0 and run.fleet.deferred_robots == 0
