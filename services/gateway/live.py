@@ -143,7 +143,8 @@ class LiveState:
         self._versions = itertools.count(1)
         self.version = 0
         self.sim_ms = 0
-        self.robots: dict[str, dict[str, Any]] = {}
+        self._robot_states: pb.RobotStates | None = None
+        self._robots: dict[str, dict[str, Any]] | None = {}
         self.robots_version = 0
         self.humans: dict[str, dict[str, Any]] = {}
         self.humans_version = 0
@@ -166,12 +167,22 @@ class LiveState:
 
     # writers (the bus bridge) ------------------------------------------------------------
     def set_robots(self, states: pb.RobotStates) -> None:
-        """Replace the robot states with one cycle's."""
-        robots = {s.id: robot_dict(s) for s in states.robots}
+        """Replace the robot states with one cycle's (kept as received: their JSON form is
+        made when first read, so ten cycles a second of 800 robots cost nothing unread)."""
         with self._lock:
-            self.robots = robots
+            self._robot_states, self._robots = states, None
             self.sim_ms = max(self.sim_ms, int(states.sim_ms))
             self.robots_version = self._bump()
+
+    @property
+    def robots(self) -> dict[str, dict[str, Any]]:
+        """The latest robot states by id, in their JSON form (readers hold the lock)."""
+        robots = self._robots
+        if robots is None:
+            states = self._robot_states
+            robots = {} if states is None else {s.id: robot_dict(s) for s in states.robots}
+            self._robots = robots
+        return robots
 
     def set_humans(self, states: pb.HumanStates) -> None:
         """Replace the worker states with one cycle's."""

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from services.common.layout import Layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -136,24 +137,32 @@ def longest_common_segment(paths: Sequence[Sequence[str]]) -> list[str]:
     """The longest run of consecutive nodes that every path contains, in path order.
 
     Ties go to the run that appears first in the first path. Empty if the paths share no node.
+
+    For each other path and each start ``i`` in the first, the longest run from ``i`` it
+    contains (the common-substring recurrence, evaluated only where nodes match: linear in
+    the paths' lengths, as nodes seldom repeat in a path); a start's common run is the
+    shortest of those.
     """
     if not paths:
         return []
     first = list(paths[0])
-    others = [list(p) for p in paths[1:]]
-    best: list[str] = []
-    for i in range(len(first)):
-        for j in range(len(first), i + len(best), -1):
-            candidate = first[i:j]
-            if all(_contains_run(p, candidate) for p in others):
-                best = candidate
-                break
-    return best
-
-
-def _contains_run(path: list[str], run: list[str]) -> bool:
-    n = len(run)
-    return any(path[k : k + n] == run for k in range(len(path) - n + 1))
+    reach = [len(first) - i for i in range(len(first))]
+    for other in paths[1:]:
+        positions: dict[str, list[int]] = {}
+        for k, node in enumerate(other):
+            positions.setdefault(node, []).append(k)
+        longest = [0] * len(first)
+        after: dict[int, int] = {}  # k -> the run length matching first[i + 1:] at other[k:]
+        for i in range(len(first) - 1, -1, -1):
+            here = {k: after.get(k + 1, 0) + 1 for k in positions.get(first[i], ())}
+            longest[i] = max(here.values(), default=0)
+            after = here
+        reach = [min(a, b) for a, b in zip(reach, longest, strict=True)]
+    best_at, best = 0, 0
+    for i, length in enumerate(reach):
+        if length > best:
+            best_at, best = i, length
+    return first[best_at : best_at + best]
 
 
 class HumanGeometry:
@@ -177,7 +186,8 @@ class HumanGeometry:
             self.adjacency[b].append((a, d))
         self.human_xy = np.array(
             [(layout.nodes[n].x, layout.nodes[n].y) for n in layout.human_nodes]
-        )
+        ).reshape(-1, 2)
+        self._tree = cKDTree(self.human_xy)
 
     def resources_near(self, x: float, y: float, radius: float | None = None) -> list[str]:
         """Robot resources (nodes and lanes) within ``radius`` (default region 2) of (x, y)."""
@@ -201,13 +211,24 @@ class HumanGeometry:
         return found
 
     def human_nodes_near(self, points: Iterable[tuple[float, float]], radius: float) -> set[str]:
-        """Human-graph nodes within ``radius`` of any of ``points``."""
-        nodes = self.layout.human_nodes
-        found: set[str] = set()
-        for x, y in points:
-            dist = np.hypot(self.human_xy[:, 0] - x, self.human_xy[:, 1] - y)
-            found.update(nodes[i] for i in np.flatnonzero(dist < radius))
-        return found
+        """Human-graph nodes within ``radius`` of any of ``points`` (strictly closer).
+
+        A k-d tree gives the candidates (a hair wider, as it counts the boundary in); each
+        is then kept by the same distance test as a full scan, so the set is the scan's. With
+        800 robots on a 55k-node map the scans were 40 % of the planner's time."""
+        xy = np.asarray(list(points), dtype=float).reshape(-1, 2)
+        if not len(xy):
+            return set()
+        nodes, human_xy = self.layout.human_nodes, self.human_xy
+        found: set[int] = set()
+        for (x, y), candidates in zip(
+            xy, self._tree.query_ball_point(xy, radius * (1 + 1e-9) + 1e-9), strict=True
+        ):
+            if candidates:
+                near = np.asarray(candidates, dtype=np.intp)
+                dist = np.hypot(human_xy[near, 0] - x, human_xy[near, 1] - y)
+                found.update(near[dist < radius].tolist())
+        return {nodes[i] for i in found}
 
     def nearest_human_node(self, x: float, y: float) -> str:
         """The human-graph node nearest to (x, y)."""
@@ -841,9 +862,24 @@ class HumanAwarePlanner:
                 for f in (0.25, 0.5, 0.75, 1.0)
             ]
         radius = self.config.near_radius_m
+        robots = list(self.robots.values())
+        if not robots:
+            return []
+        # Candidates by numpy over every robot and point, a hair wider than the radius; each
+        # is then kept by the exact test (math.hypot), so the result does not depend on
+        # numpy's rounding.
+        robot_xy = np.array([(r.pose.x, r.pose.y) for r in robots])
+        point_xy = np.array(points)
+        gap = np.full(len(robots), np.inf)
+        for chunk in range(0, len(point_xy), 64):
+            part = point_xy[chunk : chunk + 64]
+            dist = np.hypot(
+                robot_xy[:, None, 0] - part[None, :, 0], robot_xy[:, None, 1] - part[None, :, 1]
+            )
+            gap = np.minimum(gap, dist.min(axis=1))
         return sorted(
             r.id
-            for r in self.robots.values()
+            for r in (robots[i] for i in np.flatnonzero(gap < radius + 1e-6))
             if min(math.hypot(r.pose.x - x, r.pose.y - y) for x, y in points) < radius
         )
 

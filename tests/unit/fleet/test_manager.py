@@ -410,3 +410,23 @@ def test_without_a_budget_every_robot_is_moved_on_each_cycle(layout):
     run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
     run.until(60_000)
     assert run.fleet.short_cycles == 0 and run.fleet.deferred_robots == 0
+
+
+def test_the_world_snapshot_racks_follow_lifts_and_set_downs(layout):
+    """The simulator caches the snapshot's racks between rack moves: at every moment they
+    must be what the world holds (on a node, or carried by a robot)."""
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R00{i + 1}") for i in range(3)]
+    run = Run(layout, few_robots(orders))
+    seen_carried = 0
+    for t_ms in range(5_000, 150_001, 5_000):
+        run.until(t_ms)
+        world = run.world
+        carriers = {r.carried_rack: r.id for r in world.robots.values() if r.carried_rack}
+        expected = [
+            (rack, node, "" if node else carriers[rack])
+            for rack, node in sorted(world.rack_node.items())
+        ]
+        snap = world.snapshot()
+        assert [(r.id, r.node, r.carried_by) for r in snap.racks] == expected, t_ms
+        seen_carried += bool(carriers)
+    assert seen_carried >= 3 and run.world.counters.robot_deliveries == 3

@@ -149,16 +149,24 @@ def test_every_operation_answers_as_documented(api_schema: schemathesis.BaseSche
 def test_sequences_of_calls_answer_as_documented(
     api_schema: schemathesis.BaseSchema, live_gateway: LiveGateway
 ) -> None:
-    """Stateful: schemathesis chains calls along the OpenAPI links (an order's id into
-    get and cancel) and the links it infers (a worker's or robot's id from the lists)."""
+    """Stateful: schemathesis chains calls along the OpenAPI links (a new order's id into
+    get and cancel) and the links it infers (an order's, worker's or robot's id from the
+    lists; each sequence starts with one order stored)."""
     machine = api_schema.as_state_machine()
     answered: Counter[tuple[str, str, int]] = Counter()
 
     class Bounded(machine):  # type: ignore[misc, valid-type]
         def setup(self) -> None:
-            # Every sequence starts from an empty store: Hypothesis replays sequences, and
-            # one that found its Idempotency-Key already used would take another path.
+            # Every sequence starts from a store holding one order: Hypothesis replays
+            # sequences, and one that found its Idempotency-Key already used would take
+            # another path. The order is there for the calls chained from the order list:
+            # generated bodies seldom name a rack of the layout (schemathesis 4.32 made none
+            # in this run), so an order made by the sequence itself cannot be relied on.
             live_gateway.clear()
+            seeded = httpx.post(
+                f"{live_gateway.base}/v1/orders", json={"rack": "R001"}, headers=AUTH
+            )
+            assert seeded.status_code < 300, seeded.text
 
         def get_call_kwargs(self, case: schemathesis.Case) -> dict[str, object]:
             return {"headers": AUTH}

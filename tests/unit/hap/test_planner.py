@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.common.layout import Lane, Layout, Node, NodeKind, Rack, Station, load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.resources import ResourceGraph
 from services.fleet.manager import FleetManager
 from services.hap.planner import (
     SAFETY_RELEASE_MARGIN_M,
@@ -85,6 +89,56 @@ def test_longest_common_segment():
     assert longest_common_segment([list("abc"), list("xyz")]) == []
     assert longest_common_segment([list("abcd")]) == list("abcd")
     assert longest_common_segment([list("abxcd"), list("cdab")]) == list("ab")
+
+
+def _longest_common_segment_by_search(paths):
+    """The definition, searched: every run of the first path, longest first per start."""
+    first, others, best = list(paths[0]), [list(p) for p in paths[1:]], []
+    for i in range(len(first)):
+        for j in range(len(first), i + len(best), -1):
+            run = first[i:j]
+            if all(
+                any(p[k : k + len(run)] == run for k in range(len(p) - len(run) + 1))
+                for p in others
+            ):
+                best = run
+                break
+    return best
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.lists(st.sampled_from("abcdef"), max_size=12), min_size=1, max_size=4))
+def test_longest_common_segment_matches_the_search_it_replaced(paths):
+    """Nodes may repeat (a path that loops back): the recurrence keeps every occurrence."""
+    assert longest_common_segment(paths) == _longest_common_segment_by_search(paths)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(-5, 40), st.floats(-5, 15)), max_size=20),
+    st.sampled_from([0.5, 1.0, 2.0, 3.0]),
+)
+def test_human_nodes_near_match_a_full_scan(points, radius):
+    """Grid points on the boundary included: strictly closer than the radius, as a scan."""
+    layout = load_layout("default")
+    geometry = _default_geometry(layout)
+    points += [(layout.nodes[n].x + radius, layout.nodes[n].y) for n in layout.human_nodes[:5]]
+    expected = {
+        n
+        for n in layout.human_nodes
+        for x, y in points
+        if np.hypot(layout.nodes[n].x - x, layout.nodes[n].y - y) < radius
+    }
+    assert geometry.human_nodes_near(points, radius) == expected
+
+
+_GEOMETRY: dict[str, HumanGeometry] = {}
+
+
+def _default_geometry(layout):
+    if "default" not in _GEOMETRY:
+        _GEOMETRY["default"] = HumanGeometry(layout, ResourceGraph.from_layout(layout))
+    return _GEOMETRY["default"]
 
 
 def test_velocity_windows_follow_fast_entry_and_slow_exit():
