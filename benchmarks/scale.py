@@ -53,6 +53,7 @@ variant; every option also reads ``AISLE_SCALE_<OPTION>`` from the environment (
 from __future__ import annotations
 
 import os
+import re
 import secrets
 import signal
 import statistics
@@ -186,6 +187,9 @@ class Monitor:
     offered: int = 0
     latencies_us: list[int] = field(default_factory=list)
     replans: Counter[str] = field(default_factory=Counter)
+    replan_reasons: Counter[str] = field(default_factory=Counter)  # cause: detail, ids elided
+    human_replans: Counter[str] = field(default_factory=Counter)
+    commands: Counter[str] = field(default_factory=Counter)  # robot commands by kind
     health: dict[str, dict[str, int]] = field(default_factory=dict)
     first_tick: tuple[float, int] | None = None  # (wall, sim_ms)
     last_tick: tuple[float, int] | None = None
@@ -212,9 +216,15 @@ class Monitor:
                 self.offered += 1
             elif isinstance(message, pb.Event) and message.WhichOneof("kind") == "replan":
                 replan = message.replan
+                cause = pb.ReplanCause.Name(replan.cause).removeprefix("REPLAN_CAUSE_")
                 self.replans[pb.ReplanCause.Name(replan.cause)] += 1
+                self.replan_reasons[f"{cause}: {_elide_ids(replan.detail)}"] += 1
                 if replan.latency_us > 0:  # the repair step's moved robots carry 0
                     self.latencies_us.append(int(replan.latency_us))
+            elif isinstance(message, pb.Event) and message.WhichOneof("kind") == "human_replan":
+                self.human_replans[pb.ReplanCause.Name(message.human_replan.cause)] += 1
+            elif isinstance(message, pb.RobotCommand):
+                self.commands[pb.RobotCommandKind.Name(message.kind)] += 1
             elif isinstance(message, pb.ServiceHealth):
                 self.health[message.service] = dict(message.counters)
             elif isinstance(message, pb.ClockTick):
@@ -281,6 +291,14 @@ class Monitor:
                 "failed": by[S.ORDER_STATUS_CODE_FAILED],
                 "unseen": self.offered - len(self.status),
             }
+
+
+def _elide_ids(detail: str) -> str:
+    """A replan's detail with robot, worker, node and lane names and numbers elided, so
+    that details of one kind count together."""
+    detail = re.sub(r"\b[rh]\d+\b", "<id>", detail)
+    detail = re.sub(r"\bc\d+_r\d+(\|c\d+_r\d+)?\b", "<place>", detail)
+    return re.sub(r"\d+", "<n>", detail)
 
 
 def _percentile(values: list[float], q: float) -> float | None:
@@ -360,6 +378,8 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
                 (keys.order_status(), pb.OrderStatus),
                 (keys.orders_new(), pb.Order),
                 (keys.events("replan"), pb.Event),
+                (keys.events("human_replan"), pb.Event),
+                (keys.robot_command(), pb.RobotCommand),
                 (keys.health(), pb.ServiceHealth),
                 (keys.clock_tick(), pb.ClockTick),
                 (keys.robot_states(), pb.RobotStates),
@@ -491,6 +511,9 @@ def _figures(
             "max": _round(max(latencies) if latencies else None),
         },
         "replans_by_cause": replans,
+        "replans_by_reason": dict(monitor.replan_reasons.most_common(15)),
+        "human_replans_by_cause": dict(monitor.human_replans),
+        "robot_commands": dict(monitor.commands),
         "robots_stuck": {
             "bound_s": o.stuck_s,
             "count": len(stuck),

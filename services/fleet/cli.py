@@ -22,6 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="real time: wall time per cycle before the rest waits for the next (default 250; "
         "0: none)",
     )
+    parser.add_argument(
+        "--plan-ack-ms",
+        type=int,
+        help="real time: sim ms a stopped robot may take to report its new plan (default 2000)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -24,15 +24,23 @@ Choices where the notes leave room:
   rejected or lost (``RESTART``); a failed robot's retry (``FAILED_RETRY``); robots moved
   by the repair step of the planner when planning another one (``NEW_JOB`` with a detail
   naming the robot it made room for).
-* **A cycle's budget** (real time only): with ``budget_s``, :meth:`FleetManager.step` stops
-  moving robots on, and assigning orders, once that much wall time is spent; every robot
-  still keeps its reservations. The next cycle starts with the robots not reached
-  (round-robin). Whatever a robot waits for (its next phase, a delay replan, a retry) is a
-  condition of its state, checked again each cycle, so deferring it loses nothing. The
-  robots then are planned from states at most a cycle old: an overloaded fleet that worked
-  through every robot in one cycle took seconds, and planned robots from where they had
-  been (the simulator rejected those plans, which made more work). Lockstep runs have no
-  budget: the simulator waits, and results must not depend on the machine.
+* **Real time** (:class:`RealTime`, given to :meth:`FleetManager.step` by the service when
+  the clock is not lockstep; lockstep runs have neither allowance: the simulator waits for
+  the fleet, and results must not depend on the machine):
+
+  - *A cycle's budget*: the cycle stops moving robots on, and assigning orders, once
+    ``budget_s`` of wall time is spent; every robot still keeps its reservations. The next
+    cycle starts with the robots not reached (round-robin, the order queue last in each
+    lap). Whatever a robot waits for (its next phase, a delay replan, a retry) is a
+    condition of its state, checked again each cycle, so deferring it loses nothing. The
+    robots then are planned from states at most a cycle old: an overloaded fleet that
+    worked through every robot in one cycle took seconds, and planned robots from where
+    they had been (the simulator rejected those plans, which made more work).
+  - *A plan's way to the robot*: a stopped robot that does not report the plan last sent
+    to it is taken to have lost it (and is replanned, ``RESTART``) only ``plan_ack_ms``
+    after it was sent. States published before the plan reached the simulator still
+    name the old one; at 800 robots, taking those for a lost plan made a third of all
+    replans. A plan the simulator rejects is reported at once (``plan_rejected``).
 * **Goals are held, not forever**: a plan holds its goal for ``goal_hold_ms``; a robot that
   is still standing there when fewer than ``hold_refresh_ms`` remain gets its hold extended.
   Idle robots at chargers keep a rolling reservation of their charger.
@@ -108,6 +116,16 @@ class FleetConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
+@dataclass(frozen=True, slots=True)
+class RealTime:
+    """The allowances of a real-time cycle (see "Real time" in the module docs)."""
+
+    budget_s: float | None = 0.25
+    """Wall time after which the robots not reached, and queued orders, wait (None: none)."""
+    plan_ack_ms: int = 2_000
+    """Sim time a robot may take to report the plan last sent to it."""
+
+
 @dataclass
 class RobotView:
     """What the fleet knows of one robot."""
@@ -123,6 +141,7 @@ class RobotView:
     mode: str = "idle"
     job: str = ""  # order id
     plan_id: str = ""  # the last plan we sent
+    plan_sent_ms: int = 0  # the sim time of the cycle that sent it
     goal: str = ""
     goal_action: int = pb.STEP_ACTION_HOLD
     retry_at_ms: int = 0
@@ -182,6 +201,7 @@ class FleetManager:
         self.plans_made = 0
         self.withdrawn_plans = 0  # queued plans whose reservations were gone (see flush)
         self._holding = 0  # nesting of _hold_place replanning others
+        self._plan_ack_ms = 0  # this cycle's RealTime.plan_ack_ms (0 in lockstep)
         self._next_robot = 0  # where the next cycle starts (a budgeted cycle's round-robin)
         self.deferred_robots = 0  # robots a budgeted cycle did not reach, summed over cycles
         self.short_cycles = 0  # cycles cut short by their budget
@@ -527,13 +547,15 @@ class FleetManager:
         )
 
     # the cycle ----------------------------------------------------------------------------
-    def step(self, now_ms: int, budget_s: float | None = None) -> Outbox:
+    def step(self, now_ms: int, real_time: RealTime | None = None) -> Outbox:
         """Advance the jobs and plans at sim time ``now_ms``; returns what to publish.
 
-        ``budget_s``: wall time after which robots not reached yet, and queued orders, wait
-        for the next cycle (real time only; see "A cycle's budget" in the module docs).
+        ``real_time``: the allowances of a real-time cycle (None in lockstep; see "Real
+        time" in the module docs).
         """
         self.now_ms = now_ms
+        self._plan_ack_ms = real_time.plan_ack_ms if real_time is not None else 0
+        budget_s = real_time.budget_s if real_time is not None else None
         deadline = None if budget_s is None else time.perf_counter() + budget_s
         if now_ms - self._pruned_ms >= PRUNE_EVERY_MS or now_ms < self._pruned_ms:
             self._pruned_ms = now_ms
@@ -684,6 +706,7 @@ class FleetManager:
             and view.sim_plan_id != view.plan_id
             and view.motion in (pb.MOTION_STATE_STOPPED,)
             and not arrived
+            and self.now_ms - view.plan_sent_ms >= self._plan_ack_ms
         ):
             self._interrupt(view)  # our plan is gone (stopped by someone, rejected)
             return
@@ -876,6 +899,7 @@ class FleetManager:
         job: Job | None,
     ) -> None:
         view.plan_id = f"{view.id}-{next(self._plan_ids)}"
+        view.plan_sent_ms = self.now_ms
         view.reserved = plan
         view.replan_at_ms = None
         view.goal = plan.request.goal

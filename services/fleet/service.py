@@ -28,7 +28,7 @@ from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import ServiceContext, service_context
 from services.common.settings import ServiceSettings
-from services.fleet.manager import FleetConfig, FleetManager, Outbox
+from services.fleet.manager import FleetConfig, FleetManager, Outbox, RealTime
 
 MAX_REQUEST_LEAD_MS = 60_000
 """A request stamped further ahead of this manager's sim time is answered at once (a forged
@@ -47,6 +47,12 @@ class FleetSettings(ServiceSettings):
         ge=0,
         description="real time only: wall time per cycle after which the robots not reached, "
         "and queued orders, wait for the next cycle (0: no budget; lockstep never has one)",
+    )
+    plan_ack_ms: int = Field(
+        2000,
+        ge=0,
+        description="real time only: sim ms a stopped robot may take to report the plan last "
+        "sent to it before it is taken to have lost it (lockstep: the next state)",
     )
 
 
@@ -124,6 +130,11 @@ class FleetLoop:
             "world synced", extra={"robots": len(manager.robots), "orders": len(manager.jobs)}
         )
         states = snapshot.robots
+        settings = self.settings
+        real_time = RealTime(
+            budget_s=settings.cycle_budget_ms / 1000 if settings.cycle_budget_ms > 0 else None,
+            plan_ack_ms=int(settings.plan_ack_ms),
+        )
         while not ctx.stopping.is_set():
             # Requests made during tick k (stamped k) are answered after tick k's work and
             # before tick k+1 (which cannot come before the requester acknowledged k):
@@ -148,9 +159,7 @@ class FleetLoop:
                 elif isinstance(message, pb.RobotCommand):
                     self._command(message)
             manager.observe(states, events)
-            budget = self.settings.cycle_budget_ms / 1000
-            real_time_budget = budget if budget > 0 and not tick.lockstep else None
-            self._publish(manager.step(int(tick.sim_ms), real_time_budget))
+            self._publish(manager.step(int(tick.sim_ms), None if tick.lockstep else real_time))
             self.participant.ack(tick)
         return 0
 

@@ -10,7 +10,7 @@ import pytest
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet import manager as manager_module
-from services.fleet.manager import FleetManager
+from services.fleet.manager import FleetManager, RealTime
 from services.fleet.planner import NoPlan
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
 from services.sim.world import World
@@ -31,9 +31,9 @@ class Run:
         layout,
         scenario: Scenario,
         manager: FleetManager | None = None,
-        budget_s: float | None = None,
+        real_time: RealTime | None = None,
     ):
-        self.budget_s = budget_s
+        self.real_time = real_time
         self.world = World(layout, scenario)
         self.fleet = manager or FleetManager(layout, graph=self.world.graph)
         self.fleet.sync_world(self.world.snapshot())
@@ -45,7 +45,7 @@ class Run:
     def until(self, t_ms: int) -> None:
         while self.world.t_ms < t_ms:
             self.fleet.observe(self.world.robot_states(), self.events)
-            out = self.fleet.step(self.world.t_ms, self.budget_s)
+            out = self.fleet.step(self.world.t_ms, self.real_time)
             for status in out.statuses:
                 self.statuses[status.order_id].append(status)
             for command in out.commands:
@@ -397,7 +397,7 @@ def test_a_budgeted_cycle_defers_robots_and_orders_to_the_next_round_robin(layou
     readings = itertools.count()
     monkeypatch.setattr(manager_module.time, "perf_counter", lambda: float(next(readings)))
     orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R00{i + 1}") for i in range(4)]
-    run = Run(layout, few_robots(orders, robots=6), budget_s=2.5)
+    run = Run(layout, few_robots(orders, robots=6), real_time=RealTime(budget_s=2.5))
     run.until(240_000)
     fleet = run.fleet
     assert fleet.short_cycles > 100 and fleet.deferred_robots >= 2 * fleet.short_cycles
@@ -430,3 +430,41 @@ def test_the_world_snapshot_racks_follow_lifts_and_set_downs(layout):
         assert [(r.id, r.node, r.carried_by) for r in snap.racks] == expected, t_ms
         seen_carried += bool(carriers)
     assert seen_carried >= 3 and run.world.counters.robot_deliveries == 3
+
+
+def _restarts_with_plans_delayed(layout, real_time: RealTime | None, delay_steps: int) -> int:
+    """Plans reach the simulator ``delay_steps`` cycles after they are made (a busy bus and
+    a fleet running late); returns how many replans took a robot to have lost its plan."""
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R00{i + 1}") for i in range(3)]
+    run = Run(layout, few_robots(orders), real_time=real_time)
+    world, fleet = run.world, run.fleet
+    in_flight: list[tuple[int, pb.TimedPlan]] = []
+    restarts = 0
+    while world.t_ms < 120_000:
+        fleet.observe(world.robot_states(), run.events)
+        out = fleet.step(world.t_ms, real_time)
+        restarts += sum(
+            e.replan.cause == pb.REPLAN_CAUSE_RESTART for e in out.events if e.HasField("replan")
+        )
+        for command in out.commands:
+            world.apply_command(command)
+        in_flight += [(world.tick + delay_steps, plan) for plan in out.plans]
+        for plan in [p for due, p in in_flight if due <= world.tick]:
+            world.apply_plan(plan)
+        in_flight = [(due, p) for due, p in in_flight if due > world.tick]
+        step = world.step()
+        run.events = step.events
+        for order in step.orders:
+            fleet.add_order(order)
+    assert world.counters.collisions == 0
+    return restarts
+
+
+def test_a_plan_on_its_way_is_not_taken_for_a_lost_one(layout):
+    """Plans 0.5 s late: with the real-time allowance the robots wait for them; without it
+    (lockstep's rule: the next state shows the plan) every stopped robot given a plan is
+    taken to have lost it, and planned again, and again."""
+    patient = _restarts_with_plans_delayed(layout, RealTime(budget_s=None), delay_steps=5)
+    assert patient == 0
+    hasty = _restarts_with_plans_delayed(layout, RealTime(budget_s=None, plan_ack_ms=0), 5)
+    assert hasty > 5
