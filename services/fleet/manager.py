@@ -28,14 +28,17 @@ Choices where the notes leave room:
   the clock is not lockstep; lockstep runs have neither allowance: the simulator waits for
   the fleet, and results must not depend on the machine):
 
-  - *A cycle's budget*: the cycle stops moving robots on, and assigning orders, once
-    ``budget_s`` of wall time is spent; every robot still keeps its reservations. The next
-    cycle starts with the robots not reached (round-robin, the order queue last in each
-    lap). Whatever a robot waits for (its next phase, a delay replan, a retry) is a
-    condition of its state, checked again each cycle, so deferring it loses nothing. The
-    robots then are planned from states at most a cycle old: an overloaded fleet that
-    worked through every robot in one cycle took seconds, and planned robots from where
-    they had been (the simulator rejected those plans, which made more work).
+  - *A cycle's budget*: the cycle stops moving robots on once ``budget_s`` of wall time is
+    spent (half of it while orders wait), and then assigns orders until the budget is
+    spent (at least one robot and one order per cycle); every robot still keeps its
+    reservations. The next cycle starts with the robots not reached (round-robin).
+    Whatever a robot waits for (its next phase, a delay replan, a retry) is a condition of
+    its state, checked again each cycle, so deferring it loses nothing. The robots then are
+    planned from states at most a cycle old: an overloaded fleet that worked through every
+    robot in one cycle took seconds, and planned robots from where they had been (the
+    simulator rejected those plans, which made more work). Orders get their share of each
+    cycle: given one turn per lap over the robots, they had waited for seconds per
+    assignment at 800 robots, and the backlog grew by 140 orders a minute.
   - *A plan's way to the robot*: a stopped robot that does not report the plan last sent
     to it is taken to have lost it (and is replanned, ``RESTART``) only ``plan_ack_ms``
     after it was sent. States published before the plan reached the simulator still
@@ -561,23 +564,22 @@ class FleetManager:
             self._pruned_ms = now_ms
             self.table.prune(now_ms - PRUNE_KEEP_MS)
             self._retire_finished()
-        # One lap over the robots and then the order queue (position ``count``), from where
-        # the last budgeted cycle stopped: the queue gets its turn once per lap, overloaded
-        # or not.
+        # The robots from where the last budgeted cycle stopped, then the order queue; while
+        # orders wait, the robots get half of the budget (and at least one robot each).
+        robots_until = deadline
+        if deadline is not None and budget_s is not None and self.queue:
+            robots_until = deadline - budget_s / 2
         robots = self._robots()
         count = len(robots)
-        first = self._next_robot % (count + 1)
-        for k in range(count + 1):
-            position = (first + k) % (count + 1)
-            if deadline is not None and k and time.perf_counter() > deadline:
-                self._next_robot = position
-                self.deferred_robots += count + 1 - k - (first + k <= count)
+        first = self._next_robot % count if count else 0
+        for k in range(count):
+            if robots_until is not None and k and time.perf_counter() > robots_until:
+                self._next_robot = first + k
+                self.deferred_robots += count - k
                 self.short_cycles += 1
                 break
-            if position == count:
-                self._assign(deadline)
-            else:
-                self._progress(robots[position])
+            self._progress(robots[(first + k) % count])
+        self._assign(deadline)
         for view in self._robots():
             self._keep_reserved(view)
         return self.flush()

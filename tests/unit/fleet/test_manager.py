@@ -390,10 +390,10 @@ def test_the_owners_near_a_resource_are_read_from_its_timelines(layout):
     assert checked > 100 and found > 20, (checked, found)
 
 
-def test_a_budgeted_cycle_defers_robots_and_orders_to_the_next_round_robin(layout, monkeypatch):
+def test_a_budgeted_cycle_defers_robots_to_the_next_and_still_assigns(layout, monkeypatch):
     """A wall clock that moves a second per reading and a 2.5 s budget: each cycle moves on
-    about two robots and no order while robots are left; every robot is still reached within
-    a few cycles, so every order gets done, without a collision."""
+    a robot or two and assigns an order; every robot is still reached within a few cycles
+    (round-robin), so every order gets done, without a collision."""
     readings = itertools.count()
     monkeypatch.setattr(manager_module.time, "perf_counter", lambda: float(next(readings)))
     orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R00{i + 1}") for i in range(4)]
