@@ -18,7 +18,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The human-aware planner's own options."""
     parser.add_argument("--layout", help="warehouse layout, the simulator's (default 'default')")
     parser.add_argument("--hir-mode", choices=["nhir", "shir", "phir"], help="default phir")
-    parser.add_argument("--interrupt", choices=["all", "near"], help="default all (the paper)")
+    parser.add_argument(
+        "--interrupt",
+        choices=["all", "near", "local"],
+        help="default all (the paper); near: robots within 8 m of the worker or their path; "
+        "local: within 8 m of the worker",
+    )
     parser.add_argument(
         "--evasion",
         choices=["all", "partial"],

@@ -9,8 +9,11 @@ Planning for a worker (the paper's procedure, with its open points resolved):
 
 1. A worker with an assignment and no plan (a new task, or a finished one): interrupt the
    robots (``interrupt="all"`` as in the paper; ``"near"``: only robots within
-   ``near_radius_m`` of the worker or the worker's straight line to the goal), then wait
-   until they have stopped, at most ``stop_timeout_ms``.
+   ``near_radius_m`` of the worker or of their path, or of the straight line to the goal;
+   ``"local"``: only robots within ``near_radius_m`` of the worker, for large fleets, where
+   a path across the floor passes dozens of robots), then wait until they have stopped, at
+   most ``stop_timeout_ms``. Robots not interrupted are still replanned around the worker's
+   velocity windows (step 2) when their reservations meet them.
 2. Plan the worker's path on the human walkable graph with the stopped robots as obstacles:
    no node within safety region 2 of a robot. Found: give it to the worker and have the fleet
    plan every interrupted robot around the worker's velocity windows (hard blocks).
@@ -81,7 +84,7 @@ class HapConfig:
     """Knobs of the human-aware planner (ms, m/s, m)."""
 
     mode: Mode = "phir"
-    interrupt: Literal["all", "near"] = "all"
+    interrupt: Literal["all", "near", "local"] = "all"
     near_radius_m: float = 8.0
     evasion: Literal["all", "partial"] = "all"
     evasion_rounds: int = 3  # partial evasion: evasions tried, each around more robots
@@ -853,7 +856,9 @@ class HumanAwarePlanner:
 
     def _robots_near(self, track: HumanTrack, path: Sequence[str] | None) -> list[str]:
         points = [(track.x, track.y)]
-        if path:
+        if self.config.interrupt == "local":
+            pass  # the worker's surroundings only
+        elif path:
             points += [(self.layout.nodes[n].x, self.layout.nodes[n].y) for n in path]
         elif track.goal:
             goal = self.layout.nodes[track.goal]

@@ -43,8 +43,9 @@ class HapSettings(ServiceSettings):
     )
     interrupt: str = Field(
         "all",
-        pattern="^(all|near)$",
-        description="interrupt every robot (the paper) or only near ones",
+        pattern="^(all|near|local)$",
+        description="interrupt every robot (the paper), only those near the worker or their "
+        "path (near), or only those near the worker (local)",
     )
     evasion: str = Field(
         "all",

@@ -132,6 +132,48 @@ def test_human_nodes_near_match_a_full_scan(points, radius):
     assert geometry.human_nodes_near(points, radius) == expected
 
 
+@pytest.mark.parametrize(
+    ("interrupt", "path", "expected"),
+    [
+        ("near", None, ["at_goal", "beside", "halfway"]),  # the straight line to the goal
+        ("near", ["p0", "p1"], ["beside", "on_path"]),  # the path, when there is one
+        ("local", None, ["beside"]),
+        ("local", ["p0", "p1"], ["beside"]),
+    ],
+)
+def test_the_robots_interrupted_near_a_worker(interrupt, path, expected):
+    """``near``: within 8 m of the worker or of their path (or straight line to the goal);
+    ``local``: within 8 m of the worker only (the rest meet the worker's windows)."""
+    layout = load_layout("default")
+    hap = HumanAwarePlanner(
+        layout, None, HapConfig(interrupt=interrupt), graph=ResourceGraph.from_layout(layout)
+    )
+    goal = min(layout.human_nodes, key=lambda n: (-layout.nodes[n].x, n))  # far to the east
+    gx, gy = layout.nodes[goal].x, layout.nodes[goal].y
+    track = HumanTrack("w1", x=gx - 40.0, y=gy, goal=goal)
+    places = {
+        "beside": (track.x + 3.0, gy),
+        "halfway": (gx - 20.0, gy + 7.0),
+        "at_goal": (gx, gy - 2.0),
+        "on_path": (track.x + 3.0, gy + 20.0),
+        "far": (gx - 20.0, gy + 30.0),
+    }
+    hap.robots = {
+        rid: pb.RobotState(id=rid, pose=pb.Pose2D(x=x, y=y)) for rid, (x, y) in places.items()
+    }
+    if path is not None:  # a path north, off the straight line
+        layout = dataclasses.replace(
+            layout,
+            nodes={
+                **layout.nodes,
+                "p0": Node("p0", track.x, gy + 10.0, NodeKind.ROAD),
+                "p1": Node("p1", track.x, gy + 20.0, NodeKind.ROAD),
+            },
+        )
+        hap.layout = layout
+    assert hap._robots_near(track, path) == expected
+
+
 _GEOMETRY: dict[str, HumanGeometry] = {}
 
 
