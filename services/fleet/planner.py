@@ -1320,11 +1320,22 @@ class ReservationTable:
 
     def hold_until(self, owner: str, until_ms: int) -> Plan:
         """Extend the goal hold of ``owner``'s plan to ``until_ms`` (e.g. the next task's
-        start); raises :class:`ReservationConflict` (keeping the old) if the goal is taken."""
+        start); raises :class:`ReservationConflict` (keeping the old) if the goal is taken.
+
+        Only the extension ``[exit, until_ms)`` of the last step is checked, and only the last
+        step is written again. Releasing and reserving the whole plan again, as before, wrote
+        every step anew, the past ones the table had already forgotten too: at 800 robots the
+        refreshes of standing robots' holds made a quarter of the fleet manager's time, in
+        writes and in pruning them."""
         plan = self.plans[owner]
         last = plan.steps[-1]
         if until_ms <= last.exit_ms:
             return plan
+        ignore = {owner, *plan.request.ignore_owners}
+        if not self.timelines.is_free(last.resource, last.exit_ms, until_ms, ignore):
+            raise ReservationConflict(
+                f"{owner!r}: {last.resource} [{last.exit_ms}, {until_ms}) is taken"
+            )
         action_ms = self._action_time(plan.request.goal_action)
         request = dataclasses.replace(
             plan.request, goal_hold_ms=until_ms - plan.arrival_ms - action_ms
@@ -1334,7 +1345,9 @@ class ReservationTable:
             steps=(*plan.steps[:-1], dataclasses.replace(last, exit_ms=until_ms)),
             request=request,
         )
-        self._replace(owner, longer)
+        self.timelines.unreserve(owner, last.resource, last.enter_ms, last.exit_ms)
+        self.timelines.reserve(owner, last.resource, last.enter_ms, until_ms)
+        self.plans[owner] = longer
         return longer
 
     def _replace(self, owner: str, plan: Plan) -> None:

@@ -231,6 +231,34 @@ class ResourceTimelines:
         """Mark ``resource`` as a slow zone for ``[start_ms, end_ms)`` (safety region 3)."""
         self._add(resource, Kind.SLOW, Interval(start_ms, end_ms, owner))
 
+    def unreserve(self, owner: str, resource: str, enter_ms: int, exit_ms: int) -> None:
+        """Remove one step that :meth:`reserve` wrote (its physical interval and its
+        conflicting ones); KeyError, changing nothing, if ``owner`` does not hold it."""
+        interval = Interval(enter_ms, exit_ms + self.margin_ms, owner)
+        written = [(resource, Kind.PHYSICAL)]
+        written += [(other, Kind.CONFLICTING) for other in self.conflicts[resource]]
+        entries = self._entries.get(owner, [])
+        wanted = [(r, _CODES[kind], interval.start, interval.end) for r, kind in written]
+        positions = []
+        for entry in wanted:
+            try:
+                positions.append(entries.index(entry))
+            except ValueError:
+                raise KeyError(interval) from None
+        for i in sorted(positions, reverse=True):
+            del entries[i]
+        for r, kind in written:
+            line = self._lines[r, kind]
+            line.remove(interval)
+            if not len(line):
+                self._used[kind].discard(r)
+                del self._lines[r, kind]
+            busy = self._busy[r]
+            del busy[bisect.bisect_left(busy, interval)]
+            if not busy:
+                del self._busy[r]
+            self._invalidate(r)
+
     def remove_owner(self, owner: str) -> int:
         """Remove every interval of ``owner`` (all kinds); returns how many were removed."""
         entries = self._entries.pop(owner, [])

@@ -503,12 +503,20 @@ class TableMachine(RuleBasedStateMachine):
     def hold_longer(self, owner, extra):
         if owner not in self.table.plans:
             return
-        before = dict(self.table.plans)
+        plan = self.table.plans[owner]
+        until = plan.end_ms + extra
         try:
-            self.table.hold_until(owner, self.table.plans[owner].end_ms + extra)
+            self.table.hold_until(owner, until)
         except ReservationConflict:
-            assert self.table.plans[owner] is before[owner]
-        self._note_new_plans(before)
+            assert self.table.plans[owner] is plan
+            return
+        # Not a new plan (blocks since it was made are the replanning's business): only the
+        # extension is checked, against every block there is now.
+        extension = dataclasses.replace(plan.steps[-1], enter_ms=plan.end_ms, exit_ms=until)
+        now_blocked = [b for spans in self.blocks.values() for b in spans]
+        assert block_entries([extension], now_blocked, self.table.config.margin_ms) == []
+        seen = self.blocks_seen.get(owner, [])
+        self.blocks_seen[owner] = [b for b in seen if b in now_blocked]  # cleared ones are gone
 
     @rule(
         human=st.sampled_from(HUMANS),
@@ -629,6 +637,23 @@ def test_a_parked_goal_is_held_for_a_while_not_forever():
     with pytest.raises(ReservationConflict):
         table.hold_until("r1", FAR)  # r2 drives through a3 later
     assert table.plans["r1"] is longer
+
+
+def test_extending_a_hold_rewrites_the_last_step_only():
+    """The steps the table has forgotten stay forgotten, the others are not written again."""
+    table = corridor_table(margin_ms=500, default_goal_hold_ms=8000)
+    first = table.plan_and_reserve("r1", "a0", "a3", 0, repair=False)
+    table.prune(first.arrival_ms)  # the way to a3 is behind the robot
+    at_goal = first.steps[-1].enter_ms
+    before = table.timelines.entries("r1")
+    longer = table.hold_until("r1", first.end_ms + 5000)
+    after = table.timelines.entries("r1")
+    assert [e for e in after if e.interval.start != at_goal] == [
+        e for e in before if e.interval.start != at_goal
+    ]
+    rewritten = [e for e in after if e.interval.start == at_goal]
+    assert len(rewritten) == len([e for e in before if e.interval.start == at_goal]) > 1
+    assert {e.interval.end for e in rewritten} == {longer.end_ms + 500}
 
 
 def test_park_replaces_the_reservation_and_keeps_it_when_the_node_is_taken():

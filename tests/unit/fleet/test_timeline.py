@@ -110,6 +110,20 @@ def test_prune_forgets_the_past_only():
     assert len(store.entries("r1")) == 2 and store.entries("h") == []
 
 
+def test_unreserve_removes_one_step_and_nothing_else():
+    store = ResourceTimelines(CONFLICTS, margin_ms=100)
+    store.reserve("r1", "b", 0, 1000)
+    store.reserve("r1", "b", 2000, 3000)
+    store.unreserve("r1", "b", 0, 1000)
+    assert sorted((e.resource, e.kind, e.interval.start) for e in store.entries("r1")) == sorted(
+        [("b", Kind.PHYSICAL, 2000), *((c, Kind.CONFLICTING, 2000) for c in CONFLICTS["b"])]
+    )
+    assert store.is_free("a|b", 0, 1000) and not store.is_free("a|b", 2000, 2500)
+    with pytest.raises(KeyError):
+        store.unreserve("r1", "b", 0, 1000)  # gone already
+    assert len(store.entries("r1")) == 1 + len(CONFLICTS["b"])
+
+
 def test_a_long_run_keeps_only_the_timelines_in_use():
     """Robots reserving, releasing and being pruned over an hour: the store holds timelines
     (and expiry entries) for what is reserved now, not for every resource ever used."""
