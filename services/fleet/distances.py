@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -68,6 +68,27 @@ class DistanceTable(Mapping[str, float]):
 
     def __len__(self) -> int:
         return self._len
+
+    def nearest(self, count: int, excluded: Collection[str]) -> list[str] | None:
+        """The ``count`` nodes nearest the goal, by distance then id, that can reach it and
+        are not ``excluded``; None when fewer can. (Sorting every node of a large map by its
+        distance, as :meth:`FleetManager._evade_one` did, took 40 ms per evading robot.)"""
+        if count <= 0:
+            return []
+        row = np.frombuffer(self._row, dtype=np.float64).copy()
+        index = self._index
+        for node in excluded:
+            i = index.get(node)
+            if i is not None:
+                row[i] = math.inf
+        finite = np.flatnonzero(np.isfinite(row))
+        if len(finite) < count:
+            return None
+        values = row[finite]
+        kth = np.partition(values, count - 1)[count - 1]
+        ids = self._ids
+        pool = sorted((float(row[i]), ids[i]) for i in finite[values <= kth])
+        return [node for _d, node in pool[:count]]
 
     @property
     def nbytes(self) -> int:

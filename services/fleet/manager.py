@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 from services.common.layout import Layout, NodeKind
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import ResourceGraph, is_lane
-from services.fleet.distances import FastMotionModel
+from services.fleet.distances import DistanceTable, FastMotionModel
 from services.fleet.jobs import Job, Phase
 from services.fleet.planner import (
     NoPlan,
@@ -506,16 +506,18 @@ class FleetManager:
         if request is None:
             return False
         distances = self._distances_to(request.goal)
-        candidates = sorted(
-            (
-                n
-                for n in self.layout.nodes
-                if (n not in near and n not in self.rack_at)
-                or (n not in near and not view.carried_rack)
-            ),
-            key=lambda n: (distances.get(n, float("inf")), n),
+        excluded = near | self._occupied_rack_nodes() if view.carried_rack else near
+        candidates = (
+            distances.nearest(_EVASION_CANDIDATES, excluded)
+            if isinstance(distances, DistanceTable)
+            else None
         )
-        for goal in candidates[:_EVASION_CANDIDATES]:
+        if candidates is None:  # fewer nodes reach the goal: the unreachable ones by name
+            candidates = sorted(
+                (n for n in self.layout.nodes if n not in excluded),
+                key=lambda n: (distances.get(n, float("inf")), n),
+            )[:_EVASION_CANDIDATES]
+        for goal in candidates:
             try:
                 plan = self.table.submit(
                     self._refuge_request(request, goal), now_ms=self.now_ms, repair=False

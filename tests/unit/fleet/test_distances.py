@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.common.layout import load_layout
 from services.common.resources import ResourceGraph
@@ -59,3 +61,23 @@ def test_a_table_is_an_array_not_a_dict() -> None:
     fast = FastMotionModel(GRAPH)
     table = fast.distances(sorted(LAYOUT.chargers)[0])
     assert table.nbytes == 8 * len(fast.neighbors), "one float per node of the graph"
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.sampled_from(sorted(LAYOUT.chargers)),
+    st.sets(st.sampled_from(sorted(LAYOUT.nodes)), max_size=40),
+    st.integers(0, 30),
+)
+def test_the_nearest_nodes_are_those_a_full_sort_puts_first(goal, excluded, count) -> None:
+    """Ties in distance are many on a grid: they go by node id, as in the sort."""
+    table = FastMotionModel(GRAPH, kept=1).distances(goal)
+    by_sort = sorted(
+        (n for n in LAYOUT.nodes if n not in excluded and n in table),
+        key=lambda n: (table.get(n), n),
+    )
+    found = table.nearest(count, excluded)
+    if len(by_sort) < count:
+        assert found is None
+    else:
+        assert found == by_sort[:count]
