@@ -13,9 +13,10 @@ The real services run as processes over a real router, as ``aisle up`` starts th
 (uvicorn, its own SQLite file) under a site key of their own; the simulator (``--clock
 realtime --speed 1``, workers following ``hap``) starts once the other three are registered
 on its clock. It releases the scenario's orders on the bus at their times, like any order
-source. ``hap`` runs with ``--interrupt near`` (``--interrupt all`` to change it): with the
-paper's default every worker replan interrupts and replans *every* robot, 800 plans on this
-map for one worker's step aside, which no fleet of this size can absorb in real time.
+source. ``hap`` runs with ``--interrupt near`` (``--interrupt all`` or ``local`` to change
+it): with the paper's default every worker replan interrupts and replans *every* robot, 800
+plans on this map for one worker's step aside, which no fleet of this size can absorb in
+real time; ``local`` interrupts only the robots near the worker, not those near their path.
 
 A monitor in this process (one more zenoh client) follows the order statuses, every
 ``replan`` event (with its planning latency), the health beacons and the robot states, and
@@ -105,7 +106,7 @@ class Options:
     seed: int = 1
     speed: float = 1.0  # sim seconds per wall second (the soak runs at 10)
     stuck_s: float = 120.0  # a robot holding a job and still for longer (sim s) is stuck
-    interrupt: str = "near"  # hap --interrupt: "near" (robots near the worker) or "all"
+    interrupt: str = "near"  # hap --interrupt: "near" (the worker or their path), "local", "all"
     steps_per_tick: int = 1  # sim --steps-per-tick: the services act every N 100 ms steps
     out: str = ""  # result file; default benchmarks/results/scale.json
     keep: str = ""  # keep each run's folder (service logs, scenario, layout) under this one
