@@ -29,6 +29,8 @@ def time_to_cover(d: float, total: float, limits: RobotLimits, vmax: float | Non
     d_acc, d_dec = v * v / (2 * a), v * v / (2 * b)
     if d_acc + d_dec > total:  # triangular: peak speed below v
         v = math.sqrt(2 * total * a * b / (a + b))
+        if v == 0.0:  # a run below float resolution (a subnormal length): no time at all
+            return 0.0
         d_acc, d_dec = v * v / (2 * a), v * v / (2 * b)
     if d <= d_acc:
         return math.sqrt(2 * d / a)

@@ -2,7 +2,7 @@ import itertools
 import math
 
 import networkx as nx
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from services.common.kinematics import run_times, time_to_cover, timed_plan
@@ -19,6 +19,10 @@ def test_long_run_is_trapezoidal():
     assert math.isclose(time_to_cover(2.25, 10.0, LIMITS), 3.0)
 
 
+def test_a_run_below_float_resolution_takes_no_time():
+    assert time_to_cover(5e-324, 5e-324, LIMITS) == 0.0
+
+
 def test_short_run_is_triangular():
     # 1 m rest to rest at 0.5 m/s²: peak sqrt(0.5) m/s after 0.5 m, 2 * sqrt(2) s in all.
     assert math.isclose(time_to_cover(1.0, 1.0, LIMITS), 2 * math.sqrt(2))
@@ -26,6 +30,7 @@ def test_short_run_is_triangular():
 
 
 @given(st.floats(0.1, 60.0), st.lists(st.floats(0.0, 1.0), min_size=2, max_size=20))
+@example(total=1.0, fractions=[0.0, 5e-324])  # hypothesis 6.177 found it: a subnormal arc
 def test_times_are_monotone_and_never_faster_than_top_speed(total, fractions):
     arc = sorted(f * total for f in fractions)
     times = run_times(arc, LIMITS)
