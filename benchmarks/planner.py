@@ -10,7 +10,8 @@ MovingAI map ``warehouse-10-20-10-2-1`` (imported with
 and 800 agents from its ``random-1`` scenario and 40 probes.
 
 **Measured per probe**: ``plan_ms``, the whole :meth:`ReservationTable.plan` (route search,
-kinematic timing, fallbacks, the reservation-free optimum); ``route_ms``, the route search
+kinematic timing, fallbacks; the reservation-free optimum is searched only when read, after
+the clock stops, since it is lazy); ``route_ms``, the route search
 alone (FTW-A*, :func:`~services.fleet.planner.ftw_astar`, lanes at 0.8 x top speed).
 The per-goal distance table behind both heuristics is built before the clock starts (it is
 cached per goal in service) and reported as ``heuristic_ms``.
@@ -186,7 +187,7 @@ def time_plan(
     for _ in range(REPEATS):
         windows.clear()
         windows.update(saved)
-        table._free.clear()  # the reservation-free optimum is computed in every run
+        table._free.clear()  # the reservation-free optimum: read after each run, searched again
         started, started_cpu = time.perf_counter(), time.process_time()
         try:
             result: Any = table.plan(request)

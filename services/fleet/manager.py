@@ -65,6 +65,7 @@ from services.common.resources import ResourceGraph, is_lane
 from services.fleet.distances import DistanceTable, FastMotionModel
 from services.fleet.jobs import Job, Phase
 from services.fleet.planner import (
+    FreeOptimum,
     NoPlan,
     Plan,
     PlannerConfig,
@@ -981,9 +982,8 @@ class FleetManager:
         request = PlanRequest(
             view.id, resource, resource, start, goal_hold_ms=end - start, ignore_owners=humans
         )
-        plan = Plan(
-            view.id, (Step(resource, start, end, pb.STEP_ACTION_HOLD),), start, start, 0, 0, request
-        )
+        steps = (Step(resource, start, end, pb.STEP_ACTION_HOLD),)
+        plan = Plan(view.id, steps, start, start, FreeOptimum.known(0), 0, request)
         previous = self.table.release(view.id)
         try:
             self.table.reserve(plan)

@@ -34,13 +34,14 @@ its steps, each extended by the clearance margin.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import dataclasses
 import heapq
 import itertools
 import math
 import time
 from collections import OrderedDict, defaultdict
-from collections.abc import Collection, Iterable, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from services.common.errors import AisleError
@@ -186,6 +187,42 @@ class PlanRequest:
     deadline_s: float | None = None
 
 
+class FreeOptimum:
+    """A plan's reservation-free travel time (no robots, blocks, slow zones), searched only
+    when first read, with a lower bound known at once.
+
+    The planner needs the optimum only to decide whether a plan costs more than
+    ``repair_factor`` times it (:meth:`Plan.costs_over`), and the bound (the start action,
+    then the goal distance at top speed) nearly always decides that alone: the optimum was
+    at most 3 % above it on the 800-robot map for most plans, and its search, one more route
+    and timing search per plan, had been a tenth of the fleet manager's time there.
+    """
+
+    __slots__ = ("_compute", "_ms", "lower_bound_ms")
+
+    def __init__(self, lower_bound_ms: int, compute: Callable[[], int]) -> None:
+        self.lower_bound_ms = lower_bound_ms
+        self._compute: Callable[[], int] | None = compute
+        self._ms: int | None = None
+
+    @classmethod
+    def known(cls, ms: int) -> FreeOptimum:
+        """An optimum known already (e.g. a robot holding its place: 0)."""
+        found = cls(ms, lambda: ms)
+        found._ms, found._compute = ms, None
+        return found
+
+    @property
+    def ms(self) -> int:
+        """The optimum itself (searched at the first read; raises :class:`NoPlan` if that
+        search finds nothing, and again at every read)."""
+        if self._ms is None:
+            assert self._compute is not None
+            self._ms = self._compute()
+            self._compute = None
+        return self._ms
+
+
 @dataclass(frozen=True, slots=True)
 class Plan:
     """A planned route: its steps, when it reaches the goal and what that costs."""
@@ -195,15 +232,28 @@ class Plan:
     arrival_ms: int
     """When the robot reaches the goal node (before its goal action)."""
     start_ms: int
-    free_optimum_ms: int
-    """The reservation-free travel time of the same request (no robots, blocks, slow zones)."""
+    free_optimum: FreeOptimum
+    """The reservation-free travel time of the same request (see :class:`FreeOptimum`)."""
     expansions: int
     request: PlanRequest
+
+    @property
+    def free_optimum_ms(self) -> int:
+        """The reservation-free travel time of the same request (searched when first read)."""
+        return self.free_optimum.ms
 
     @property
     def cost_ms(self) -> int:
         """Travel time: arrival at the goal minus the start time."""
         return self.arrival_ms - self.start_ms
+
+    def costs_over(self, factor: float) -> bool:
+        """Whether the plan costs more than ``factor`` times its reservation-free optimum
+        (the optimum is searched only if its lower bound cannot tell)."""
+        cost = self.cost_ms
+        return cost > factor * self.free_optimum.lower_bound_ms and cost > factor * (
+            self.free_optimum.ms
+        )
 
     @property
     def end_ms(self) -> int:
@@ -1195,7 +1245,8 @@ class ReservationTable:
 
     def _plan(self, request: PlanRequest, budget: _Budget | None = None) -> Plan:
         query = self.query(request)
-        free_ms = self._free_timing(query)[0]  # with the request's own budget (it is cached)
+        # Searched with the request's own budget, only when read (see FreeOptimum).
+        free = FreeOptimum(self._free_lower_bound(query), lambda: self._free_timing(query)[0])
         if budget is not None:
             if budget.left <= 0:
                 raise NoPlan(request.owner, "repair budget exhausted")
@@ -1215,10 +1266,26 @@ class ReservationTable:
             steps=tuple(_steps(timed, query, request.start_action, request.goal_action)),
             arrival_ms=timed.arrival_ms,
             start_ms=request.start_ms,
-            free_optimum_ms=free_ms,
+            free_optimum=free,
             expansions=timed.expansions,
             request=request,
         )
+
+    def _free_lower_bound(self, query: Query) -> int:
+        """A lower bound of the reservation-free travel time of ``query``: the start action,
+        then the goal distance from rest to rest at the robot's limits (for a mid-lane start,
+        from the lane's far end at top speed; 0 if the goal cannot be reached: the search
+        will say so)."""
+        heading_to = query.heading_to
+        distance = self.model.distances(query.goal).get(heading_to or query.start)
+        if distance is None:
+            return 0
+        limits = self.model.limits
+        if heading_to is None:
+            drive_s = stop_time_s(0.0, distance, limits)
+        else:
+            drive_s = distance / limits.max_speed
+        return query.ready_ms - query.start_ms + max(0, int(drive_s * 1000) - 1)
 
     def query(self, request: PlanRequest, deadline: float | None = None) -> Query:
         """The search query of ``request`` (validated; raises ValueError if malformed)."""
@@ -1314,7 +1381,7 @@ class ReservationTable:
         its reservations; raises :class:`ReservationConflict` (keeping the old) if taken."""
         request = PlanRequest(owner, node, node, from_ms, goal_hold_ms=until_ms - from_ms)
         step = Step(node, from_ms, until_ms, pb.STEP_ACTION_HOLD)
-        plan = Plan(owner, (step,), from_ms, from_ms, 0, 0, request)
+        plan = Plan(owner, (step,), from_ms, from_ms, FreeOptimum.known(0), 0, request)
         self._replace(owner, plan)
         return plan
 
@@ -1436,14 +1503,18 @@ class ReservationTable:
         previous = self.release(request.owner)
         plan: Plan | None = None
         failure: NoPlan | None = None
+        costly = False
         try:
             plan = self._plan(request)
             self.reserve(plan)
         except NoPlan as exc:
             failure = exc
-        if repair and (
-            plan is None or plan.cost_ms > self.config.repair_factor * plan.free_optimum_ms
-        ):
+        if repair and plan is not None:
+            # A reservation-free search that finds nothing where the real one found a plan
+            # (its expansion budget) leaves the plan as it is.
+            with contextlib.suppress(NoPlan):
+                costly = plan.costs_over(self.config.repair_factor)
+        if repair and (plan is None or costly):
             now = request.start_ms if now_ms is None else now_ms
             plan = self._repair(request, plan, frozenset(protected), now)
         if plan is None:
@@ -1494,7 +1565,7 @@ class ReservationTable:
             better = self._replan_with(request, current, victims, now_ms, budget)
             if better is not None:
                 current = better
-                if current.cost_ms <= config.repair_factor * current.free_optimum_ms:
+                if not current.costs_over(config.repair_factor):
                     break
         return current
 

@@ -945,12 +945,51 @@ def test_the_free_timing_cache_is_bounded_and_keeps_the_recent_requests(monkeypa
     requests = [PlanRequest("r1", "a0", goal, 1000) for goal in ("a1", "a2", "a3", "a4")]
     first = table.plan(requests[0]).free_optimum_ms
     for request in requests[1:3]:
-        table.plan(request)
-    table.plan(requests[0])  # used again: now the most recent
-    table.plan(requests[3])  # one too many: the least recently used (a2) goes
+        table.plan(request).free_optimum_ms  # noqa: B018 (searched when read)
+    table.plan(requests[0]).free_optimum_ms  # noqa: B018 (used again: now the most recent)
+    table.plan(requests[3]).free_optimum_ms  # noqa: B018 (one too many: a2, the oldest, goes)
     goals = [key[2] for key in table._free]
     assert goals == ["a3", "a1", "a4"]
     assert table.plan(requests[0]).free_optimum_ms == first
+
+
+def test_the_free_optimum_is_searched_only_when_its_lower_bound_cannot_decide():
+    table = corridor_table()
+    request = PlanRequest("r1", "a0", "a4", 1000)
+    plan = table.plan(request)
+    assert not table._free  # not searched yet
+    bound = plan.free_optimum.lower_bound_ms
+    assert 0 < bound <= plan.free_optimum_ms
+    assert table._free  # searched when read
+    assert bound < plan.cost_ms == plan.free_optimum_ms  # an empty corridor: accelerating
+    lazy = table.plan(request)
+    table._free.clear()
+    assert not lazy.costs_over(1.5)  # the bound alone tells
+    assert not table._free
+    assert not lazy.costs_over(1.0)  # above the bound: searched to tell
+    assert table._free
+    assert lazy.costs_over(0.99)
+
+
+def test_a_lower_bound_of_the_free_optimum_holds_on_a_grid_with_a_mid_lane_start():
+    """Against the searched optimum, from nodes and from mid-lane (either way)."""
+    layout = grid(6, 4)
+    table = ReservationTable(ResourceGraph.from_layout(layout))
+    nodes = sorted(layout.nodes)
+    lane = sorted(table.graph.ends)[3]
+    requests = [PlanRequest("r1", start, goal, 500) for start in nodes[:6] for goal in nodes[-6:]]
+    requests += [
+        PlanRequest("r1", lane, goal, 0, heading_to=end)
+        for end in table.graph.ends[lane]
+        for goal in nodes
+        if goal != end
+    ]
+    gaps = []
+    for request in requests:
+        plan = table.plan(request)
+        gaps.append(plan.free_optimum_ms - plan.free_optimum.lower_bound_ms)
+        assert gaps[-1] >= 0, request
+    assert min(gaps) <= 5  # and tight: straight runs from rest to rest
 
 
 def test_the_free_timing_cache_also_bounds_the_avoided_nodes_it_holds(monkeypatch):
@@ -959,7 +998,8 @@ def test_the_free_timing_cache_also_bounds_the_avoided_nodes_it_holds(monkeypatc
     monkeypatch.setattr(planner_module, "_FREE_CACHE_NODES", 5)
     table = corridor_table()
     for goal in ("a2", "a3", "a4"):  # each avoids 2 nodes: the third pushes the first out
-        table.plan(PlanRequest("r1", "a0", goal, 1000, avoid=frozenset({"b1", "b2"})))
+        request = PlanRequest("r1", "a0", goal, 1000, avoid=frozenset({"b1", "b2"}))
+        table.plan(request).free_optimum_ms  # noqa: B018 (searched when read)
         assert table._free_nodes == sum(len(entry[2].avoid) for entry in table._free.values())
         assert table._free_nodes <= 5
     assert [key[2] for key in table._free] == ["a3", "a4"]
