@@ -42,9 +42,12 @@ Large graphs
     Above :data:`DENSE_MAX_NODES` nodes ``F`` is never held whole (``n²`` floats: 11 GB for
     the 37,756 walkable cells of ``warehouse-20-40-10-2-2``). Rows are computed when asked for
     (scipy Dijkstra from those sources over the current weights; the graph is undirected, so
-    a row is also a column), and the latest :data:`LAZY_ROWS_KEPT` are kept. Blocking an edge
-    that lies on no shortest path of a kept row's source keeps them; any other change of the
-    weights drops every kept row (exact, like the dense recomputation). Node indices then
+    a row is also a column), and the latest :data:`LAZY_ROWS_KEPT` are kept. A change of the
+    weights drops only the kept rows it may change (exact, like the dense recomputation, up
+    to :data:`_TIE_M`): blocking an edge, the rows of sources with the edge on a shortest
+    path (``|F[s,a] - F[s,b]| = w``) whose farther end has no other way in as short;
+    unblocking it, those it brings closer to a node (``|F[s,a] - F[s,b]| > w``). Node
+    indices then
     follow the input order. :attr:`RoadGraph.distance_matrix` still returns all of ``F``,
     computed in full: only for tests on such graphs.
 Walkable space
@@ -128,7 +131,7 @@ SHIR (baseline)
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Hashable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, NamedTuple
 
@@ -184,6 +187,10 @@ DENSE_MAX_NODES = 8192
 """Largest graph that holds the whole matrix ``F`` (8192 nodes: 512 MB); larger graphs (an
 imported warehouse's floor: tens of thousands of nodes, where ``F`` would take gigabytes)
 compute rows of ``F`` on demand (see *Large graphs* in the module docstring)."""
+_TIE_M = 1e-9
+"""Two path lengths this close (metres) are a tie: another way into a node as short as the
+blocked edge leaves its distance as it was (float sums along two paths may differ in the
+last bits)."""
 LAZY_ROWS_KEPT = 256
 """Rows of ``F`` a large graph keeps (least recently used first out)."""
 
@@ -590,17 +597,7 @@ class RoadGraph:
         self._blocked[k] = True
         i, j = self.edges[k]
         if self._lazy:
-            # Kept rows stay exact if the edge is on no shortest path from their sources
-            # (|F[s,i] - F[s,j]| < w; both infinite: unreachable either way).
-            w = self.lengths[k]
-            if all(
-                not np.isfinite(row[i]) or abs(row[i] - row[j]) < w
-                for row in self._kept_rows.values()
-            ):
-                self._sparse = None
-                self.version += 1
-                return
-            self._forget()
+            self._forget_rows(lambda row: self._blocking_changes(row, k))
             return
         if self._matrix[i, j] < self.lengths[k]:
             return  # the edge lies on no shortest path: F is unchanged
@@ -613,7 +610,17 @@ class RoadGraph:
             return
         self._blocked[k] = False
         if self._lazy:
-            self._forget()
+            # A kept row stays exact if the edge shortens no path from its source: when
+            # |F[s,i] - F[s,j]| <= w, a path through it is no shorter than one without
+            # (triangle inequality); both infinite: still unreachable.
+            i, j = self.edges[k]
+            w = self.lengths[k]
+            self._forget_rows(
+                lambda row: (
+                    bool(np.isfinite(row[i]) or np.isfinite(row[j]))
+                    and not abs(row[i] - row[j]) <= w
+                )
+            )
             return
         i, j = self.edges[k]
         w = self.lengths[k]
@@ -780,9 +787,41 @@ class RoadGraph:
             self._sparse = csr_matrix((self.lengths[free], (a, b)), shape=(n, n))
         return np.atleast_2d(dijkstra(self._sparse, directed=False, indices=sources))
 
+    def _blocking_changes(self, row: np.ndarray, edge: int) -> bool:
+        """Whether blocking ``edge`` (just marked blocked) changes ``row`` of ``F``.
+
+        It does not if the edge lies on no shortest path from the row's source
+        (``|F[s,a] - F[s,b]| < w``; both infinite: unreachable either way), nor if the
+        farther end has another way in just as short (on a grid most ends do: shortest paths
+        tie everywhere): its distance stays, and so does every distance through it.
+        """
+        i, j = self.edges[edge]
+        if not np.isfinite(row[i]):
+            return False
+        if abs(row[i] - row[j]) < self.lengths[edge]:
+            return False
+        far = j if row[j] > row[i] else i
+        reach = row[far] + _TIE_M
+        padding, lengths, blocked = len(self.lengths), self.lengths, self._blocked
+        for other, via in zip(self._neighbour[far], self._neighbour_edge[far], strict=True):
+            if via != padding and not blocked[via] and row[other] + lengths[via] <= reach:
+                return False
+        return True
+
     def _forget(self) -> None:
         """Large graphs: the weights changed; drop every kept row."""
-        self._kept_rows.clear()
+        self._forget_rows(lambda _row: True)
+
+    def _forget_rows(self, changed: Callable[[np.ndarray], bool]) -> None:
+        """Large graphs: the weights changed; drop the kept rows for which ``changed``.
+
+        (Dropping every row at each change, as before, made intention recognition at 800
+        robots spend a third of its time in Dijkstra: robots stopping on and leaving the
+        walkway change its weights many times a second, and most changes alter no row of
+        the workers' goals.)"""
+        kept = self._kept_rows
+        for source in [s for s, row in kept.items() if changed(row)]:
+            del kept[source]
         self._sparse = None
         self.version += 1
 

@@ -435,3 +435,31 @@ def test_a_large_graph_computes_rows_on_demand_and_agrees_with_the_dense_one(
         assert len(lazy._kept_rows) <= 8, "kept rows are not bounded"
     order = [lazy.index[n] for n in dense.ids]
     assert np.allclose(lazy.distance_matrix[np.ix_(order, order)], dense.distance_matrix)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.integers(0, 10**6)), min_size=1, max_size=12))
+def test_a_large_graph_keeps_exactly_the_rows_a_change_of_weights_leaves_exact(ops) -> None:
+    """After every block or unblock, a kept row is dropped if and only if the change alters
+    it (a fresh Dijkstra over the new weights differs), and every row kept is exact."""
+    import services.hir.estimator as estimator
+
+    saved = estimator.DENSE_MAX_NODES
+    estimator.DENSE_MAX_NODES = 100
+    try:
+        lazy = RoadGraph.from_layout(LAYOUT)
+    finally:
+        estimator.DENSE_MAX_NODES = saved
+    goals = np.array([lazy.index[g] for g in LAYOUT.human_goals])
+    edges = list(LAYOUT.human_edges)
+    for block, pick in ops:
+        lazy._columns(goals)  # the goal rows, kept
+        before = {source: row.copy() for source, row in lazy._kept_rows.items()}
+        a, b = edges[pick % len(edges)]
+        (lazy.block_edge if block else lazy.unblock_edge)(a, b)
+        sources = np.array(sorted(before), dtype=np.intp)
+        for source, fresh in zip(sources, lazy._dijkstra(sources), strict=True):
+            unchanged = np.array_equal(before[int(source)], fresh)
+            assert (int(source) in lazy._kept_rows) == unchanged, (block, a, b, source)
+            if unchanged:
+                assert np.array_equal(lazy._kept_rows[int(source)], fresh)
