@@ -168,6 +168,12 @@ def longest_common_segment(paths: Sequence[Sequence[str]]) -> list[str]:
     return first[best_at : best_at + best]
 
 
+_INDEXED_RESOURCES = 20_000
+"""Above this many robot resources, :meth:`HumanGeometry.resources_near` looks only at those
+a k-d tree finds near (at 800 robots on the 55k-node map its scans of all 164k were 40 % of
+the planner's time)."""
+
+
 class HumanGeometry:
     """Distances between human-graph points and robot resources, cached (pure numpy)."""
 
@@ -191,19 +197,35 @@ class HumanGeometry:
             [(layout.nodes[n].x, layout.nodes[n].y) for n in layout.human_nodes]
         ).reshape(-1, 2)
         self._tree = cKDTree(self.human_xy)
+        # On a large map a k-d tree of the resources' midpoints narrows resources_near down
+        # to the few that can be near (on a small one the scan of them all is as quick).
+        self._mid_tree: cKDTree | None = None
+        self._half_max = 0.0
+        if len(self.resources) > _INDEXED_RESOURCES:
+            self._mid_tree = cKDTree((self.p + self.q) / 2)
+            self._half_max = float(np.hypot(*(self.q - self.p).T).max()) / 2
 
     def resources_near(self, x: float, y: float, radius: float | None = None) -> list[str]:
         """Robot resources (nodes and lanes) within ``radius`` (default region 2) of (x, y)."""
         r = self.radius if radius is None else radius
         point = np.array([x, y])
-        d = self.q - self.p
+        p, q = self.p, self.q
+        candidates: np.ndarray | None = None
+        if self._mid_tree is not None:
+            # Every point of a segment is within half its length of its midpoint: a
+            # resource within r has its midpoint within r + the longest half (a hair more).
+            found = self._mid_tree.query_ball_point(point, (r + self._half_max) * (1 + 1e-9))
+            candidates = np.array(sorted(found), dtype=np.intp)
+            p, q = p[candidates], q[candidates]
+        d = q - p
         denom = np.einsum("ij,ij->i", d, d)
-        t = np.where(
-            denom > 0, np.einsum("ij,ij->i", point - self.p, d) / np.maximum(denom, 1e-12), 0
-        )
-        closest = self.p + np.clip(t, 0.0, 1.0)[:, None] * d
+        t = np.where(denom > 0, np.einsum("ij,ij->i", point - p, d) / np.maximum(denom, 1e-12), 0)
+        closest = p + np.clip(t, 0.0, 1.0)[:, None] * d
         dist = np.hypot(*(closest - point).T)
-        return [self.resources[i] for i in np.flatnonzero(dist < r)]
+        near = np.flatnonzero(dist < r)
+        if candidates is not None:
+            near = candidates[near]
+        return [self.resources[i] for i in near]
 
     def near_node(self, node: str) -> tuple[str, ...]:
         """Robot resources within region 2 of a human-graph node (cached)."""

@@ -132,6 +132,35 @@ def test_human_nodes_near_match_a_full_scan(points, radius):
     assert geometry.human_nodes_near(points, radius) == expected
 
 
+_INDEXED: dict[str, HumanGeometry] = {}
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(-5, 40), st.floats(-5, 15)), min_size=1, max_size=10),
+    st.sampled_from([0.5, 1.0, 2.0, 3.0]),
+)
+def test_resources_near_from_the_midpoint_index_match_the_full_scan(points, radius):
+    """The index of a large map (forced on here) gives the scan's resources, in its order,
+    boundary cases included (points a radius away from a node or a lane's end)."""
+    layout = load_layout("default")
+    scan = _default_geometry(layout)
+    if "indexed" not in _INDEXED:
+        import services.hap.planner as hap_planner
+
+        saved = hap_planner._INDEXED_RESOURCES
+        hap_planner._INDEXED_RESOURCES = 0
+        try:
+            _INDEXED["indexed"] = HumanGeometry(layout, ResourceGraph.from_layout(layout))
+        finally:
+            hap_planner._INDEXED_RESOURCES = saved
+    indexed = _INDEXED["indexed"]
+    assert indexed._mid_tree is not None and scan._mid_tree is None
+    points += [(scan.p[k][0] + radius, scan.p[k][1]) for k in range(0, len(scan.p), 97)]
+    for x, y in points:
+        assert indexed.resources_near(x, y, radius) == scan.resources_near(x, y, radius)
+
+
 @pytest.mark.parametrize(
     ("interrupt", "path", "expected"),
     [
