@@ -28,9 +28,10 @@ itself, so it never needs the layout or the clock.
 
 from __future__ import annotations
 
+import keyword
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
@@ -91,7 +92,7 @@ def check_payload_size(size: int) -> None:
 
 def check_message(message: Message) -> None:
     """Raise InvalidMessage if ``message`` holds a value outside the bounds above."""
-    if _fast_ok(message, 0):
+    if _compiled(message.DESCRIPTOR)(message, 0):
         return
     try:
         _check(message, 0)
@@ -355,3 +356,113 @@ def _fast_items(rule: _Rule, items: Sequence[object], depth: int) -> bool:
     if kind == "string":
         return all(len(item) <= MAX_STRING_CHARS for item in items)  # type: ignore[arg-type]
     return kind == "count"
+
+
+# The compiled fast path ---------------------------------------------------------------------
+# :func:`_fast_ok` still interprets its plan: per field a loop step, a name looked up, a
+# tuple unpacked. For the 800 states of a large fleet's RobotStates that was 3.6 ms a message,
+# in each of the five services that read them ten times a second. :func:`_compiled` turns
+# each message type's plan into the source of one function with every check written out
+# (``message.speed`` rather than ``getattr(message, name)`` in a loop), nested types calling
+# their own compiled functions directly; it answers exactly what :func:`_fast_ok` answers
+# (tested against it), so :func:`check_message` still falls back to the walk for the rest.
+
+_Check = Callable[[Message, int], bool]
+_COMPILED: dict[str, _Check] = {}
+"""Per message type (full name): its compiled fast check."""
+
+
+def _compiled(descriptor: Descriptor) -> _Check:
+    found = _COMPILED.get(descriptor.full_name)
+    if found is None:
+        found = _compile(descriptor, set())
+    return found
+
+
+def _attribute(name: str) -> str:
+    """How generated code reads field ``name`` of ``message``."""
+    if name.isidentifier() and not keyword.iskeyword(name):
+        return f"message.{name}"
+    return f"getattr(message, {name!r})"
+
+
+def _compile(descriptor: Descriptor, compiling: set[str]) -> _Check:
+    """The compiled fast check of ``descriptor`` (and of the message types it holds)."""
+    name = descriptor.full_name
+    plan = _fast_plan(descriptor)
+    if plan is None:
+        check: _Check = _never_certain
+        _COMPILED[name] = check
+        return check
+    compiling.add(name)
+    namespace: dict[str, object] = {
+        "MAX_DEPTH": MAX_DEPTH,
+        "MAX_TIME_MS": MAX_TIME_MS,
+        "MAX_STRING_CHARS": MAX_STRING_CHARS,
+        "known": _known_ids,
+        "fast_id": _fast_id,
+        "fast_items": _fast_items,
+        "fast_ok": _fast_ok,
+    }
+    fields = descriptor.fields_by_name
+    lines = ["def check(message, depth):", "    if depth > MAX_DEPTH:", "        return False"]
+    for field in plan.required:
+        lines += [f"    if not {_attribute(field)}:", "        return False"]
+    for k, (field, low, high) in enumerate(plan.floats):
+        namespace[f"low{k}"], namespace[f"high{k}"] = low, high
+        lines += [f"    if not low{k} <= {_attribute(field)} <= high{k}:", "        return False"]
+    for field in plan.times:
+        lines += [f"    if not 0 <= {_attribute(field)} <= MAX_TIME_MS:", "        return False"]
+    for field in plan.ids:
+        lines += [
+            f"    value = {_attribute(field)}",
+            "    if value and value not in known and not fast_id(value):",
+            "        return False",
+        ]
+    for field in plan.strings:
+        lines += [f"    if len({_attribute(field)}) > MAX_STRING_CHARS:", "        return False"]
+    for k, field in enumerate(plan.messages):
+        namespace[f"nested{k}"] = _child(fields[field].message_type, compiling)
+        lines += [
+            f"    if message.HasField({field!r}):",
+            f"        if not nested{k}({_attribute(field)}, depth + 1):",
+            "            return False",
+        ]
+    for k, rule in enumerate(plan.repeated):
+        namespace[f"rule{k}"] = rule
+        if rule.kind == "message":
+            namespace[f"item{k}"] = _child(fields[rule.name].message_type, compiling)
+            lines += [
+                f"    items = {_attribute(rule.name)}",
+                f"    if len(items) > {rule.limit}:",
+                "        return False",
+                "    for item in items:",
+                f"        if not item{k}(item, depth + 1):",
+                "            return False",
+            ]
+        else:
+            lines += [
+                f"    if not fast_items(rule{k}, {_attribute(rule.name)}, depth):",
+                "        return False",
+            ]
+    if plan.plan_step:
+        lines += ["    return not message.exit_ms < message.enter_ms"]
+    else:
+        lines += ["    return True"]
+    exec(compile("\n".join(lines), f"<fast check of {name}>", "exec"), namespace)
+    check = namespace["check"]  # type: ignore[assignment]
+    _COMPILED[name] = check
+    compiling.discard(name)
+    return check
+
+
+def _child(descriptor: Descriptor, compiling: set[str]) -> _Check:
+    """A nested type's check: compiled, or (a type holding itself) the interpreted one."""
+    if descriptor.full_name in compiling:
+        return _fast_ok
+    return _COMPILED.get(descriptor.full_name) or _compile(descriptor, compiling)
+
+
+def _never_certain(message: Message, depth: int) -> bool:
+    """The fast check of a type with a map field: the walk alone decides."""
+    return False

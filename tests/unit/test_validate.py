@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from services.common import codec, validate
 from services.common.errors import InvalidMessage
@@ -104,3 +106,69 @@ def test_a_string_too_long_is_rejected_and_map_values_are_checked():
 def test_an_oversized_payload_is_refused_before_parsing():
     with pytest.raises(InvalidMessage, match="exceeds"):
         codec.decode(b"\x00" * (validate.MAX_PAYLOAD_BYTES + 1), codec.encoding_of(pb.RobotStates))
+
+
+_FLOATS = [0.0, 1.5, -1.0, 0.5, 200.0, 2e6, -2e6, float("nan"), float("inf"), 1e300]
+_INTS = [0, 5, 100, 2**40, validate.MAX_TIME_MS, validate.MAX_TIME_MS + 1]
+_TEXTS = ["", "r001", "n1_2", "a|b", "bad key*", "x" * 5000, "é", "o-7"]
+
+
+def _random_message(descriptor, draw, depth: int = 0):
+    """A message of ``descriptor`` with some fields set to values near and beyond bounds."""
+    from google.protobuf import message_factory
+    from google.protobuf.descriptor import FieldDescriptor as F
+
+    message = message_factory.GetMessageClass(descriptor)()
+    for field in descriptor.fields:
+        if not draw(st.booleans()):
+            continue
+        count = draw(st.integers(0, 3)) if field.is_repeated else 1
+        for _ in range(count):
+            if field.cpp_type == F.CPPTYPE_MESSAGE:
+                if field.message_type.GetOptions().map_entry or depth > 3:
+                    break
+                value = _random_message(field.message_type, draw, depth + 1)
+                if field.is_repeated:
+                    getattr(message, field.name).add().CopyFrom(value)
+                else:
+                    getattr(message, field.name).CopyFrom(value)
+                continue
+            if field.cpp_type in (F.CPPTYPE_DOUBLE, F.CPPTYPE_FLOAT):
+                value = draw(st.sampled_from(_FLOATS))
+            elif field.cpp_type == F.CPPTYPE_STRING and field.type == F.TYPE_STRING:
+                value = draw(st.sampled_from(_TEXTS))
+            elif field.cpp_type == F.CPPTYPE_BOOL:
+                value = draw(st.booleans())
+            elif field.cpp_type == F.CPPTYPE_ENUM:
+                value = draw(st.sampled_from([v.number for v in field.enum_type.values]))
+            elif field.cpp_type in (F.CPPTYPE_INT32, F.CPPTYPE_INT64):
+                value = draw(st.sampled_from(_INTS))
+                if field.cpp_type == F.CPPTYPE_INT32:
+                    value = min(value, 2**31 - 1)
+                value = -value if draw(st.booleans()) else value
+            elif field.cpp_type in (F.CPPTYPE_UINT32, F.CPPTYPE_UINT64):
+                value = draw(st.sampled_from(_INTS))
+                if field.cpp_type == F.CPPTYPE_UINT32:
+                    value = min(value, 2**32 - 1)
+            else:
+                break
+            if field.is_repeated:
+                getattr(message, field.name).append(value)
+            else:
+                setattr(message, field.name, value)
+    return message
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_the_compiled_fast_check_answers_as_the_interpreted_one(data):
+    """Every message type of the schema, fields near and beyond every bound: the compiled
+    check (check_message's fast path) says "certainly valid" exactly when _fast_ok does,
+    and never for a message the walk rejects."""
+    types = sorted(pb.DESCRIPTOR.message_types_by_name.values(), key=lambda d: d.name)
+    descriptor = data.draw(st.sampled_from(types))
+    message = _random_message(descriptor, data.draw)
+    compiled = validate._compiled(descriptor)(message, 0)
+    assert compiled == validate._fast_ok(message, 0)
+    if compiled:
+        validate._check(message, 0)  # raises if the walk rejects it
