@@ -567,8 +567,15 @@ class RoadGraph:
         return self._lazy
 
     def distance(self, a: NodeId, b: NodeId) -> float:
-        """Shortest-path distance from ``a`` to ``b`` in metres (``inf`` when unreachable)."""
-        return float(self._row(self.index[a])[self.index[b]])
+        """Shortest-path distance from ``a`` to ``b`` in metres (``inf`` when unreachable).
+
+        A large graph reads it off ``b``'s row when that one is kept and ``a``'s is not (the
+        graph is undirected): a worker's goal rows are kept, the rows of the nodes the
+        worker passes would each cost a Dijkstra."""
+        i, j = self.index[a], self.index[b]
+        if self._lazy and j in self._kept_rows and i not in self._kept_rows:
+            return float(self._row(j)[i])
+        return float(self._row(i)[j])
 
     def recompute(self) -> np.ndarray:
         """Compute ``F`` afresh from the current (un)blocked edges; returns it."""
@@ -642,8 +649,12 @@ class RoadGraph:
         return pred
 
     def path(self, a: NodeId, b: NodeId) -> list[NodeId]:
-        """Shortest node path from ``a`` to ``b``, both included; ValueError if unreachable."""
+        """Shortest node path from ``a`` to ``b``, both included; ValueError if unreachable.
+
+        A large graph walks it downhill from ``a`` on ``b``'s row (see :meth:`_path_down`)."""
         i, j = self.index[a], self.index[b]
+        if self._lazy:
+            return self._path_down(i, j)
         if not np.isfinite(self._row(i)[j]):
             raise ValueError(f"no path from {a!r} to {b!r}")
         pred = self.predecessors(a)
@@ -653,6 +664,34 @@ class RoadGraph:
                 raise RuntimeError(f"predecessor cycle between {a!r} and {b!r}")
             nodes.append(int(pred[nodes[-1]]))
         return [self.ids[k] for k in reversed(nodes)]
+
+    def _path_down(self, i: int, j: int) -> list[NodeId]:
+        """Large graphs: the shortest path from ``i`` to ``j`` read off ``j``'s row of ``F``,
+        each step to the neighbour over a free edge that minimises edge length plus its
+        distance to ``j`` (the first such in neighbour order).
+
+        For a worker's predicted paths ``j`` is a goal, whose row is kept, so a path costs a
+        walk along it; read off ``i``'s row (a Dijkstra from every node the worker passes,
+        then the predecessors of all 38k nodes) it had been half of intention recognition's
+        time at 800 robots. Where shortest paths tie the two may pick different ones."""
+        a, b = self.ids[i], self.ids[j]
+        row = self._row(j)
+        if not np.isfinite(row[i]):
+            raise ValueError(f"no path from {a!r} to {b!r}")
+        lengths, blocked, padding = self.lengths, self._blocked, len(self.lengths)
+        nodes, here = [i], i
+        while here != j:
+            best, best_d = -1, np.inf
+            for other, via in zip(self._neighbour[here], self._neighbour_edge[here], strict=True):
+                if via != padding and not blocked[via]:
+                    d = lengths[via] + row[other]
+                    if d < best_d:
+                        best, best_d = int(other), d
+            if best < 0 or len(nodes) > len(self.ids):
+                raise RuntimeError(f"no way down from {a!r} to {b!r}")
+            nodes.append(best)
+            here = best
+        return [self.ids[k] for k in nodes]
 
     def neighbors(self, node: NodeId) -> list[NodeId]:
         """Nodes joined to ``node`` by an edge that is not blocked."""

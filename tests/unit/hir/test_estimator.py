@@ -463,3 +463,37 @@ def test_a_large_graph_keeps_exactly_the_rows_a_change_of_weights_leaves_exact(o
             assert (int(source) in lazy._kept_rows) == unchanged, (block, a, b, source)
             if unchanged:
                 assert np.array_equal(lazy._kept_rows[int(source)], fresh)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.lists(st.integers(0, 10**6), max_size=6),
+    st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 10**6)), min_size=1, max_size=6),
+)
+def test_a_large_graph_walks_shortest_paths_down_the_goal_rows(blocked, pairs) -> None:
+    """With edges blocked: every path the large graph reads off a goal's row is a shortest
+    path over free edges, and its distances, read off either row, are the dense graph's."""
+    import services.hir.estimator as estimator
+
+    dense = RoadGraph.from_layout(LAYOUT)
+    saved = estimator.DENSE_MAX_NODES
+    estimator.DENSE_MAX_NODES = 100
+    try:
+        lazy = RoadGraph.from_layout(LAYOUT)
+    finally:
+        estimator.DENSE_MAX_NODES = saved
+    edges, nodes = list(LAYOUT.human_edges), list(LAYOUT.human_nodes)
+    for pick in blocked:
+        for graph in (dense, lazy):
+            graph.block_edge(*edges[pick % len(edges)])
+    lazy._columns(np.array([lazy.index[g] for g in LAYOUT.human_goals]))  # goal rows kept
+    for a_pick, b_pick in pairs:
+        a = nodes[a_pick % len(nodes)]
+        for b in (nodes[b_pick % len(nodes)], *LAYOUT.human_goals):
+            expected = dense.distance(a, b)
+            assert lazy.distance(a, b) == pytest.approx(expected)
+            if np.isfinite(expected):
+                assert_road_path(lazy, lazy.path(a, b), a, b)
+            else:
+                with pytest.raises(ValueError):
+                    lazy.path(a, b)
