@@ -136,7 +136,9 @@ class Timeline:
         gone = [iv for iv in items[:prefix] if iv.end <= before_ms]
         if gone:
             items[:prefix] = [iv for iv in items[:prefix] if iv.end > before_ms]
-            self._longest = max((iv.end - iv.start for iv in items), default=0)
+            # The longest can only have shrunk if one of that length went.
+            if any(iv.end - iv.start == self._longest for iv in gone):
+                self._longest = max((iv.end - iv.start for iv in items), default=0)
         return gone
 
     def __iter__(self) -> Iterator[Interval]:
@@ -182,6 +184,10 @@ def _gaps(intervals: Iterable[tuple[int, int] | Interval], margin_ms: int) -> Wi
     return Windows(starts, lasts)
 
 
+def _entry_end(entry: tuple[str, int, int, int]) -> int:
+    return entry[3]
+
+
 class ResourceTimelines:
     """The timelines of every resource, an owner index and a window cache.
 
@@ -210,6 +216,8 @@ class ResourceTimelines:
         # (end, tie-break, kind code, resources written, owner) per write, earliest end first.
         # An entry can outlive its intervals (removed owners); prune skips what is gone.
         self._expiry: list[tuple[int, int, int, Collection[str], str]] = []
+        # Owners whose entries may not be sorted by end (written out of order: blocks).
+        self._unsorted: set[str] = set()
         self._writes = itertools.count()
 
     # writing -------------------------------------------------------------------------------
@@ -262,6 +270,7 @@ class ResourceTimelines:
     def remove_owner(self, owner: str) -> int:
         """Remove every interval of ``owner`` (all kinds); returns how many were removed."""
         entries = self._entries.pop(owner, [])
+        self._unsorted.discard(owner)
         plain, with_slow, lines, used, all_busy = (
             self._plain,
             self._with_slow,
@@ -328,15 +337,22 @@ class ResourceTimelines:
                     all_busy[resource] = busy
                 else:
                     del all_busy[resource]
-        # An entry goes exactly when its interval does: when it ends by ``before_ms``.
+        # An entry goes exactly when its interval does: when it ends by ``before_ms``. A
+        # robot's entries are in the order of its plan's steps, whose ends never decrease:
+        # the prefix that ended goes (a scan of every entry of every robot was a fifth of
+        # the pruning at 800 robots); others' (blocks in any order) are filtered.
+        unsorted = self._unsorted
         for owner in owners:
             held = entries.get(owner)
-            if held is not None:
-                kept = [e for e in held if e[3] > before_ms]
-                if kept:
-                    entries[owner] = kept
-                else:
-                    del entries[owner]
+            if held is None:
+                continue
+            if owner in unsorted:
+                held[:] = [e for e in held if e[3] > before_ms]
+            else:
+                del held[: bisect.bisect_right(held, before_ms, key=_entry_end)]
+            if not held:
+                del entries[owner]
+                unsorted.discard(owner)
         return count
 
     def _add(self, resource: str, kind: Kind, interval: Interval) -> None:
@@ -346,7 +362,10 @@ class ResourceTimelines:
         line.add(interval)
         self._used[kind].add(resource)
         code = _CODES[kind]
-        self._entries[interval.owner].append((resource, code, interval.start, interval.end))
+        entries = self._entries[interval.owner]
+        if entries and entries[-1][3] > interval.end:
+            self._unsorted.add(interval.owner)
+        entries.append((resource, code, interval.start, interval.end))
         heapq.heappush(
             self._expiry, (interval.end, next(self._writes), code, (resource,), interval.owner)
         )
@@ -370,6 +389,8 @@ class ResourceTimelines:
         if end < start:
             raise ValueError(f"interval ends before it starts: {interval}")
         length = end - start
+        if entries and entries[-1][3] > end:
+            self._unsorted.add(interval.owner)
         insort = bisect.insort
         for resource in resources:
             line = lines.get((resource, kind))
