@@ -1,0 +1,190 @@
+"""The fleet manager's CPU at 800 robots, in-process and in lockstep: what it needs to keep up.
+
+**Setup.** The scale benchmark's scenario (:mod:`benchmarks.scale`: the MovingAI map
+``warehouse-20-40-10-2-2`` with a charger per robot, ``robots`` robots, 10 workers walking
+their own assignments, Poisson orders at ``robots / JOB_CYCLE_S`` per second, seed 1), but no
+bus and no other service: a :class:`~services.sim.world.World` and a
+:class:`~services.fleet.manager.FleetManager` stepped together in one process, as the
+services are in lockstep (``tests/unit/fleet/test_manager.py`` does the same at small
+scale). No human-aware planner, so no worker replans: this is the fleet's own load, orders
+and their phases. The simulator waits for the fleet, so the same code gives the same plans
+on any machine (``plans_digest``, a hash of every plan and command, tells whether two
+commits decided the same).
+
+**Measured**: the process CPU time of the fleet's part of each step (``observe`` and
+``step``), in all and per window of ``WINDOW_S`` sim seconds; ``cpu_per_sim_s`` of the last
+window is what the fleet would need of one core to keep up in real time at that point of
+the run (under 1.0, and the other services' share besides); plans made, and the fleet's
+CPU per plan. ``--plan-delay-steps N`` applies the fleet's output N world steps (100 ms
+each) late, as a slow real-time fleet's plans reach the robots, and reports the plans the
+simulator rejects because the robot had moved on, and the plans made in all. **Baseline in
+the same run**: the same at ``baseline_robots`` robots (default 50).
+
+Run: ``python -m benchmarks fleet_cpu`` (800 robots, 150 s: about two minutes), or
+``python -m benchmarks.fleet_cpu --robots 400 --duration 300`` (``--layout default`` for
+the shipped layout); options also read ``AISLE_FLEET_CPU_<OPTION>``. Writes
+``benchmarks/results/fleet_cpu.json`` (``--out`` elsewhere).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from benchmarks.common import calibrate, parse_dataclass_options, write_result
+from benchmarks.scale import JOB_CYCLE_S, build_layout
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.fleet.manager import FleetManager, RealTime
+from services.sim.scenario import generate_scenario
+from services.sim.world import World
+
+NAME = "fleet_cpu"
+WINDOW_S = 30.0
+"""Sim seconds per CPU window."""
+
+
+@dataclass(frozen=True)
+class Options:
+    """What to run (see the module docstring)."""
+
+    robots: int = 800
+    workers: int = 10
+    duration: float = 150.0
+    baseline_robots: int = 50
+    seed: int = 1
+    plan_delay_steps: int = 0
+    layout: str = "large"  # "large" (MovingAI) or "default" (the short variant)
+    out: str = ""  # result file; default benchmarks/results/fleet_cpu.json
+
+
+def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
+    """Step a world and a fleet manager together for ``options.duration`` sim seconds."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    _layout_path, layout = build_layout(options.layout, robots, workdir)
+    scenario = generate_scenario(
+        layout,
+        options.seed,
+        robots=robots,
+        humans=options.workers,
+        duration_s=options.duration,
+        order_interval_s=JOB_CYCLE_S / robots,
+        assignments_per_human=max(30, int(options.duration / 20)),
+        name=f"fleet-cpu-r{robots}",
+    )
+    world = World(layout, scenario)
+    fleet = FleetManager(layout, graph=world.graph)
+    fleet.sync_world(world.snapshot())
+    # With plans arriving late the fleet needs the plan acknowledgement allowance (without it
+    # every stopped robot would be taken for one that lost its plan); no wall-clock budget.
+    real_time = RealTime(budget_s=None) if options.plan_delay_steps else None
+    digest = hashlib.sha256()
+    events: list[pb.Event] = []
+    in_flight: list[Any] = []
+    windows: list[dict[str, float]] = []
+    cpu = window_cpu = 0.0
+    rejected = 0
+    window_end_ms = int(WINDOW_S * 1000)
+    window_plans = 0
+    end_ms = int(options.duration * 1000)
+    while world.t_ms < end_ms:
+        started = time.process_time()
+        fleet.observe(world.robot_states(), events)
+        out = fleet.step(world.t_ms, real_time)
+        spent = time.process_time() - started
+        cpu += spent
+        window_cpu += spent
+        in_flight.append(out)
+        arrived = in_flight.pop(0) if len(in_flight) > options.plan_delay_steps else None
+        if arrived is not None:
+            for command in arrived.commands:
+                digest.update(command.SerializeToString(deterministic=True))
+                world.apply_command(command)
+            for plan in arrived.plans:
+                digest.update(plan.SerializeToString(deterministic=True))
+                rejected += not world.apply_plan(plan)
+        step = world.step()
+        events = step.events
+        for order in step.orders:
+            fleet.add_order(order)
+        if world.t_ms >= window_end_ms:
+            windows.append(
+                {
+                    "until_sim_s": round(world.t_ms / 1000, 1),
+                    "cpu_s": round(window_cpu, 2),
+                    "cpu_per_sim_s": round(window_cpu / WINDOW_S, 3),
+                    "plans": fleet.plans_made - window_plans,
+                }
+            )
+            print(
+                f"fleet_cpu: {robots} robots, sim {world.t_ms / 1000:.0f} s, "
+                f"fleet CPU {cpu:.1f} s, plans {fleet.plans_made}",
+                flush=True,
+            )
+            window_cpu, window_plans = 0.0, fleet.plans_made
+            window_end_ms += int(WINDOW_S * 1000)
+    return {
+        "robots": robots,
+        "workers": options.workers,
+        "sim_s": options.duration,
+        "plan_delay_steps": options.plan_delay_steps,
+        "fleet_cpu_s": round(cpu, 2),
+        "cpu_per_sim_s": round(cpu / options.duration, 3),
+        "cpu_per_sim_s_last_window": windows[-1]["cpu_per_sim_s"] if windows else None,
+        "plans": fleet.plans_made,
+        "cpu_ms_per_plan": round(1000 * cpu / max(1, fleet.plans_made), 1),
+        "plans_rejected": rejected,
+        "orders_queued_at_end": len(fleet.queue),
+        "collisions": int(world.counters.collisions),
+        "windows": windows,
+        "plans_digest": digest.hexdigest()[:16],
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run the fleet at ``robots`` and at the baseline; write the result."""
+    options = parse_dataclass_options(
+        Options, "AISLE_FLEET_CPU_", "python -m benchmarks.fleet_cpu", __doc__, argv
+    )
+    calibration = calibrate()
+    with tempfile.TemporaryDirectory(prefix="aisle-fleet-cpu-") as tmp:
+        load = run(options.robots, options, Path(tmp) / "load")
+        baseline = (
+            run(options.baseline_robots, options, Path(tmp) / "baseline")
+            if options.baseline_robots
+            else None
+        )
+    summary = (
+        f"{options.robots} robots, {options.duration:.0f} s in lockstep: fleet CPU "
+        f"{load['cpu_per_sim_s']:.2f} s per sim s ({load['cpu_per_sim_s_last_window']} in the "
+        f"last {WINDOW_S:.0f} s), {load['plans']} plans, {load['cpu_ms_per_plan']} ms each, "
+        f"{load['plans_rejected']} rejected"
+    )
+    if baseline is not None:
+        summary += (
+            f"; baseline {options.baseline_robots} robots: {baseline['cpu_per_sim_s']:.3f} s "
+            f"per sim s, {baseline['cpu_ms_per_plan']} ms per plan"
+        )
+    result = {
+        "summary": summary,
+        "options": asdict(options),
+        "calibration": calibration,
+        "load": load,
+        "baseline": baseline,
+    }
+    if options.out:
+        path = Path(options.out)
+        path.write_text(json.dumps(result, indent=1) + "\n")
+    else:
+        path = write_result(NAME, result)
+    print(summary)
+    print(f"wrote {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
