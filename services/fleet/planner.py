@@ -36,6 +36,7 @@ from __future__ import annotations
 import bisect
 import contextlib
 import dataclasses
+import functools
 import heapq
 import itertools
 import math
@@ -193,9 +194,10 @@ class FreeOptimum:
 
     The planner needs the optimum only to decide whether a plan costs more than
     ``repair_factor`` times it (:meth:`Plan.costs_over`), and the bound (the start action,
-    then the goal distance at top speed) nearly always decides that alone: the optimum was
-    at most 3 % above it on the 800-robot map for most plans, and its search, one more route
-    and timing search per plan, had been a tenth of the fleet manager's time there.
+    then the goal distance from rest to rest at the robot's limits) nearly always decides
+    that alone: on the 800-robot map the optimum was 3 % above it for the median plan, one
+    plan in 271 needed the search, and that search, one more route and timing search per
+    plan, had been a tenth of the fleet manager's time there.
     """
 
     __slots__ = ("_compute", "_ms", "lower_bound_ms")
@@ -1245,8 +1247,9 @@ class ReservationTable:
 
     def _plan(self, request: PlanRequest, budget: _Budget | None = None) -> Plan:
         query = self.query(request)
-        # Searched with the request's own budget, only when read (see FreeOptimum).
-        free = FreeOptimum(self._free_lower_bound(query), lambda: self._free_timing(query)[0])
+        # Searched only when read (see FreeOptimum), with the request's own budget: this
+        # query, not the repair's narrower one below.
+        free = FreeOptimum(self._free_lower_bound(query), functools.partial(self._free_ms, query))
         if budget is not None:
             if budget.left <= 0:
                 raise NoPlan(request.owner, "repair budget exhausted")
@@ -1270,6 +1273,9 @@ class ReservationTable:
             expansions=timed.expansions,
             request=request,
         )
+
+    def _free_ms(self, query: Query) -> int:
+        return self._free_timing(query)[0]
 
     def _free_lower_bound(self, query: Query) -> int:
         """A lower bound of the reservation-free travel time of ``query``: the start action,
@@ -1565,7 +1571,11 @@ class ReservationTable:
             better = self._replan_with(request, current, victims, now_ms, budget)
             if better is not None:
                 current = better
-                if not current.costs_over(config.repair_factor):
+                try:
+                    costly = current.costs_over(config.repair_factor)
+                except NoPlan:  # (as in submit: no reservation-free optimum, no repair)
+                    costly = False
+                if not costly:
                     break
         return current
 
