@@ -37,10 +37,9 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.common import calibrate, parse_dataclass_options, write_result
-from benchmarks.scale import JOB_CYCLE_S, build_layout
+from benchmarks.scale import JOB_CYCLE_S, build_layout, scale_scenario
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet.manager import FleetManager, RealTime
-from services.sim.scenario import generate_scenario
 from services.sim.world import World
 
 NAME = "fleet_cpu"
@@ -66,16 +65,8 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     """Step a world and a fleet manager together for ``options.duration`` sim seconds."""
     workdir.mkdir(parents=True, exist_ok=True)
     _layout_path, layout = build_layout(options.layout, robots, workdir)
-    scenario = generate_scenario(
-        layout,
-        options.seed,
-        robots=robots,
-        humans=options.workers,
-        duration_s=options.duration,
-        order_interval_s=JOB_CYCLE_S / robots,
-        assignments_per_human=max(30, int(options.duration / 20)),
-        name=f"fleet-cpu-r{robots}",
-    )
+    rate = robots / JOB_CYCLE_S
+    scenario = scale_scenario(layout, robots, options.workers, options.duration, options.seed, rate)
     world = World(layout, scenario)
     fleet = FleetManager(layout, graph=world.graph)
     fleet.sync_world(world.snapshot())

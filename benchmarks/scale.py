@@ -76,7 +76,7 @@ from services.common.layout import Layout, load_layout, save_layout
 from services.common.net import free_port, wait_for_port
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.settings import ServiceSettings
-from services.sim.scenario import generate_scenario, save_scenario
+from services.sim.scenario import Scenario, generate_scenario, save_scenario
 
 NAME = "scale"
 LARGE_MAP = Path(
@@ -336,21 +336,37 @@ def build_layout(kind: str, robots: int, workdir: Path) -> tuple[Path, Layout]:
     return path, layout
 
 
+def scale_scenario(
+    layout: Layout,
+    robots: int,
+    workers: int,
+    duration_s: float,
+    seed: int,
+    rate: float,
+    layout_ref: str = "",
+) -> Scenario:
+    """The run's scenario: ``robots`` on the chargers, ``workers`` with enough assignments
+    for the run, and Poisson orders for random racks at ``rate`` per second."""
+    return generate_scenario(
+        layout,
+        seed,
+        robots=robots,
+        humans=workers,
+        duration_s=duration_s,
+        order_interval_s=1.0 / rate,
+        assignments_per_human=max(30, int(duration_s / 20)),
+        layout_ref=layout_ref,
+        name=f"scale-r{robots}-h{workers}",
+    )
+
+
 def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     """Run the whole stack once with ``robots`` robots; the measured figures."""
     workdir.mkdir(parents=True, exist_ok=True)
     layout_path, layout = build_layout(options.layout, robots, workdir)
     rate = options.rate * robots / options.robots if options.rate else robots / JOB_CYCLE_S
-    scenario = generate_scenario(
-        layout,
-        options.seed,
-        robots=robots,
-        humans=options.workers,
-        duration_s=options.duration,
-        order_interval_s=1.0 / rate,
-        assignments_per_human=max(30, int(options.duration / 20)),
-        layout_ref=str(layout_path),
-        name=f"scale-r{robots}-h{options.workers}",
+    scenario = scale_scenario(
+        layout, robots, options.workers, options.duration, options.seed, rate, str(layout_path)
     )
     scenario_path = save_scenario(scenario, workdir / "scenario.json")
     site = f"scale{secrets.token_hex(4)}"

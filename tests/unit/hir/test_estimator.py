@@ -437,19 +437,24 @@ def test_a_large_graph_computes_rows_on_demand_and_agrees_with_the_dense_one(
     assert np.allclose(lazy.distance_matrix[np.ix_(order, order)], dense.distance_matrix)
 
 
-@settings(max_examples=30, deadline=None)
-@given(st.lists(st.tuples(st.booleans(), st.integers(0, 10**6)), min_size=1, max_size=12))
-def test_a_large_graph_keeps_exactly_the_rows_a_change_of_weights_leaves_exact(ops) -> None:
-    """After every block or unblock, a kept row is dropped if and only if the change alters
-    it (a fresh Dijkstra over the new weights differs), and every row kept is exact."""
+def _large_default_graph() -> RoadGraph:
+    """The default layout's walkway built as a large graph (rows of F on demand)."""
     import services.hir.estimator as estimator
 
     saved = estimator.DENSE_MAX_NODES
     estimator.DENSE_MAX_NODES = 100
     try:
-        lazy = RoadGraph.from_layout(LAYOUT)
+        return RoadGraph.from_layout(LAYOUT)
     finally:
         estimator.DENSE_MAX_NODES = saved
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), st.integers(0, 10**6)), min_size=1, max_size=12))
+def test_a_large_graph_keeps_exactly_the_rows_a_change_of_weights_leaves_exact(ops) -> None:
+    """After every block or unblock, a kept row is dropped if and only if the change alters
+    it (a fresh Dijkstra over the new weights differs), and every row kept is exact."""
+    lazy = _large_default_graph()
     goals = np.array([lazy.index[g] for g in LAYOUT.human_goals])
     edges = list(LAYOUT.human_edges)
     for block, pick in ops:
@@ -473,15 +478,7 @@ def test_a_large_graph_keeps_exactly_the_rows_a_change_of_weights_leaves_exact(o
 def test_a_large_graph_walks_shortest_paths_down_the_goal_rows(blocked, pairs) -> None:
     """With edges blocked: every path the large graph reads off a goal's row is a shortest
     path over free edges, and its distances, read off either row, are the dense graph's."""
-    import services.hir.estimator as estimator
-
-    dense = RoadGraph.from_layout(LAYOUT)
-    saved = estimator.DENSE_MAX_NODES
-    estimator.DENSE_MAX_NODES = 100
-    try:
-        lazy = RoadGraph.from_layout(LAYOUT)
-    finally:
-        estimator.DENSE_MAX_NODES = saved
+    dense, lazy = RoadGraph.from_layout(LAYOUT), _large_default_graph()
     edges, nodes = list(LAYOUT.human_edges), list(LAYOUT.human_nodes)
     for pick in blocked:
         for graph in (dense, lazy):
