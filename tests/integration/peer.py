@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
@@ -17,6 +16,7 @@ from services.common.bus import Inbox, QoS, Received
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import service_context
 from services.common.settings import ServiceSettings
+from tests.integration.jsonlines import emit
 
 
 def main() -> int:
@@ -32,16 +32,16 @@ def main() -> int:
         if args.role == "listen":
             inbox: Inbox[Received] = Inbox()
             ctx.bus.subscribe_inbox(keys.robot_states(), pb.RobotStates, inbox)
-            print(json.dumps({"ready": True}), flush=True)
+            emit({"ready": True})
             while True:
                 item = inbox.get(timeout=0.2)
                 if item is None:
                     continue
                 robots = [r.id for r in item.message.robots]
-                print(json.dumps({"seq": item.message.seq, "robots": robots}), flush=True)
+                emit({"seq": item.message.seq, "robots": robots})
                 if item.message.seq == 10_000:
                     stats = ctx.bus.stats.snapshot()
-                    print(json.dumps({"stats": stats}), flush=True)
+                    emit({"stats": stats})
         elif args.role == "publish":
             time.sleep(0.5)  # let the subscription propagate through the router
             for seq in range(1, args.count + 1):
@@ -58,7 +58,7 @@ def main() -> int:
             ctx.bus.publish(keys.robot_states(), pb.RobotStates(seq=10_000), QoS.COMMAND)
             time.sleep(0.5)
         else:
-            print(json.dumps({"ready": True}), flush=True)
+            emit({"ready": True})
             while True:
                 time.sleep(1)
     return 0

@@ -10,7 +10,6 @@ tick, its number, sim time and period and how many robot and worker states came 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import networkx as nx
@@ -22,6 +21,7 @@ from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.runtime import service_context
 from services.common.settings import ServiceSettings
+from tests.integration.jsonlines import emit
 
 
 def main() -> int:
@@ -42,7 +42,7 @@ def main() -> int:
         )
         participant = LockstepParticipant(ctx.bus, "fleet-script", inputs)
         participant.start()
-        print(json.dumps({"ready": True}), flush=True)
+        emit({"ready": True})
         while not ctx.stopping.is_set():
             step = participant.next_tick(timeout=0.5)
             if step is None:
@@ -57,7 +57,7 @@ def main() -> int:
                     "robot_states": kinds.count("RobotStates"),
                     "human_states": kinds.count("HumanStates"),
                 }
-                print(json.dumps(line), flush=True)
+                emit(line)
             if tick.tick == 5:
                 replies = ctx.bus.query(ctx.keys.rpc("world_state"), pb.WorldSnapshot)
                 snapshot = replies[0].message
@@ -73,7 +73,7 @@ def main() -> int:
                 )
                 ctx.bus.publish(ctx.keys.plan("r001"), plan, QoS.COMMAND)
                 steps = [[s.resource, s.enter_ms, s.exit_ms] for s in plan.steps]
-                print(json.dumps({"plan": steps}), flush=True)
+                emit({"plan": steps})
             participant.ack(tick)
             if tick.sim_ms >= args.until_ms:
                 break

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import sys
@@ -16,6 +15,7 @@ from services.common.keys import Keys
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.settings import ServiceSettings
 from tests.conftest import spawn, stop
+from tests.integration.jsonlines import parse
 
 pytestmark = pytest.mark.integration
 
@@ -48,14 +48,14 @@ def read_json_lines(proc, until, timeout: float = 20.0) -> list[dict]:
 
     def reader():
         for raw in proc.stdout:
-            if raw.startswith("{"):
-                item = json.loads(raw)
+            item, rest = parse(raw)
+            if rest:
+                proc.log_lines.append(rest)
+            if item is not None:
                 lines.append(item)
                 if until(item):
                     found.set()
                     return
-            else:
-                proc.log_lines.append(raw)
 
     thread = threading.Thread(target=reader, daemon=True)
     thread.start()
@@ -143,3 +143,12 @@ def test_a_remote_only_subscriber_does_not_hear_its_own_session(router, site):
     finally:
         mine.close()
         other.close()
+
+
+def test_an_output_line_with_a_log_record_glued_on_still_parses():
+    """A log record written between a JSON object and its newline is split off, not fatal."""
+    item, rest = parse('{"seq": 1, "robots": ["r1"]}2026-12-18 WARNING dropped a bad payload\n')
+    assert item == {"seq": 1, "robots": ["r1"]}
+    assert rest == "2026-12-18 WARNING dropped a bad payload"
+    assert parse("plain log line\n") == (None, "plain log line\n")
+    assert parse("{not json\n") == (None, "{not json\n")

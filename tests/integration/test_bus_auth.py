@@ -19,6 +19,7 @@ from services.common.keys import Keys
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.settings import ServiceSettings
 from tests.conftest import REPO, aisle_cmd, free_port, spawn, stop, wait_for_port
+from tests.integration.jsonlines import parse
 
 pytestmark = pytest.mark.integration
 
@@ -118,8 +119,9 @@ def test_logged_in_processes_exchange_messages_and_health_sees_the_token(
     try:
         assert service.stdout is not None
         for line in service.stdout:  # log lines, then {"ready": true} once it is connected
-            if line.startswith("{"):
-                assert json.loads(line) == {"ready": True}
+            item, _ = parse(line)
+            if item is not None:
+                assert item == {"ready": True}
                 break
         creds = {
             "AISLE_USER": "operator",

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import aisle_cmd, spawn, stop
+from tests.integration.jsonlines import parse
 
 pytestmark = pytest.mark.integration
 
@@ -68,9 +69,10 @@ def run_scripted(
     finally:
         stop(sim)
         script_out = stop(script)
-    plan_lines = [json.loads(x) for x in script_out.splitlines() if x.startswith('{"plan"')]
+    printed = [item for item, _ in map(parse, script_out.splitlines()) if item is not None]
+    plan_lines = [item for item in printed if "plan" in item]
     if ticks is not None:
-        ticks.extend(json.loads(x) for x in script_out.splitlines() if x.startswith('{"tick"'))
+        ticks.extend(item for item in printed if "tick" in item)
     assert len(plan_lines) == 1, script_out
     lines = [json.loads(x) for x in record.read_text().splitlines()]
     return plan_lines[0]["plan"], lines
