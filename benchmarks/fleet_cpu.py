@@ -17,7 +17,10 @@ window is what the fleet would need of one core to keep up in real time at that 
 the run (under 1.0, and the other services' share besides); plans made, and the fleet's
 CPU per plan. ``--plan-delay-steps N`` applies the fleet's output N world steps (100 ms
 each) late, as a slow real-time fleet's plans reach the robots, and reports the plans the
-simulator rejects because the robot had moved on, and the plans made in all. **Baseline in
+simulator rejects because the robot had moved on, and the plans made in all; the fleet then
+runs with the real-time allowances (no cycle budget), ``--commit-ms`` (default
+``RealTime.commit_ms``) the time ahead a robot's current plan is kept when it is planned
+again (0: planned from where it was seen, as before that allowance). **Baseline in
 the same run**: the same at ``baseline_robots`` robots (default 50).
 
 Run: ``python -m benchmarks fleet_cpu`` (800 robots, 150 s: about two minutes), or
@@ -57,6 +60,7 @@ class Options:
     baseline_robots: int = 50
     seed: int = 1
     plan_delay_steps: int = 0
+    commit_ms: int = RealTime().commit_ms  # with a delay: how far ahead plans keep (0: none)
     layout: str = "large"  # "large" (MovingAI) or "default" (the short variant)
     out: str = ""  # result file; default benchmarks/results/fleet_cpu.json
 
@@ -72,7 +76,9 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     fleet.sync_world(world.snapshot())
     # With plans arriving late the fleet needs the plan acknowledgement allowance (without it
     # every stopped robot would be taken for one that lost its plan); no wall-clock budget.
-    real_time = RealTime(budget_s=None) if options.plan_delay_steps else None
+    real_time = (
+        RealTime(budget_s=None, commit_ms=options.commit_ms) if options.plan_delay_steps else None
+    )
     digest = hashlib.sha256()
     events: list[pb.Event] = []
     in_flight: list[Any] = []
@@ -123,12 +129,14 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         "workers": options.workers,
         "sim_s": options.duration,
         "plan_delay_steps": options.plan_delay_steps,
+        "commit_ms": options.commit_ms if options.plan_delay_steps else 0,
         "fleet_cpu_s": round(cpu, 2),
         "cpu_per_sim_s": round(cpu / options.duration, 3),
         "cpu_per_sim_s_last_window": windows[-1]["cpu_per_sim_s"] if windows else None,
         "plans": fleet.plans_made,
         "cpu_ms_per_plan": round(1000 * cpu / max(1, fleet.plans_made), 1),
         "plans_rejected": rejected,
+        "plans_kept_ahead": fleet.plans_kept_ahead,
         "orders_queued_at_end": len(fleet.queue),
         "collisions": int(world.counters.collisions),
         "windows": windows,

@@ -549,6 +549,7 @@ def _figures(
             "sim_s_per_wall_s": sim_factor,
             "collisions": sim_health.get("collisions"),
             "robot_deliveries": sim_health.get("robot_deliveries"),
+            "plans_rejected": sim_health.get("plans_rejected"),
         },
         "fleet": {
             k: health.get("fleet", {}).get(k)
@@ -561,6 +562,7 @@ def _figures(
                 "short_cycles",
                 "deferred_robots",
                 "withdrawn_plans",
+                "plans_kept_ahead",
             )
         },
         "peak_memory_mb": peak,

@@ -39,6 +39,17 @@ Choices where the notes leave room:
     simulator rejected those plans, which made more work). Orders get their share of each
     cycle: given one turn per lap over the robots, they had waited for seconds per
     assignment at 800 robots, and the backlog grew by 140 orders a minute.
+  - *A robot drives on while it is planned*: a robot following the plan last sent to it
+    is planned again from where that plan puts it ``commit_ms`` later, not from where it
+    was seen. The new plan begins with the steps of the current one up to the first lane
+    the robot may still be on then (kept as they are: reserved, timed alike), and the
+    search starts on that lane; the simulator adopts the plan where the robot is, the
+    steps it has already driven skipped. Planned from where they had been seen, robots
+    had driven on by the time their plans came (500 of 3,600 plans rejected at 800
+    robots, each robot then stopped and planned again). The kept steps must still be free
+    (a worker's block may have come since); if they are not, or the plan cannot be
+    followed that far ahead, the robot is planned from where it is, as in lockstep. The
+    robots the planner's repair may move are then those not under way by that time.
   - *A plan's way to the robot*: a stopped robot that does not report the plan last sent
     to it is taken to have lost it (and is replanned, ``RESTART``) only ``plan_ack_ms``
     after it was sent. States published before the plan reached the simulator still
@@ -52,11 +63,12 @@ Choices where the notes leave room:
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 import logging
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from services.common.layout import Layout, NodeKind
@@ -128,6 +140,9 @@ class RealTime:
     """Wall time after which the robots not reached, and queued orders, wait (None: none)."""
     plan_ack_ms: int = 2_000
     """Sim time a robot may take to report the plan last sent to it."""
+    commit_ms: int = 1_000
+    """How far ahead a robot's current plan is kept when it is planned again: the time a
+    plan may take to reach it (see "Real time" in the module docs; 0: not kept)."""
 
 
 @dataclass
@@ -155,6 +170,9 @@ class RobotView:
     held: bool = False  # interrupted by a human action: stays until told to replan
     evading: bool = False  # driving to a node out of a human's way
     seen: bool = False
+    published: Plan | None = None  # the plan last published for it (None after a stop) ...
+    published_id: str = ""  # ... its id ...
+    published_ms: int = 0  # ... and the sim time of the cycle that published it
 
 
 @dataclass
@@ -204,8 +222,10 @@ class FleetManager:
         self.latencies_us: deque[int] = deque(maxlen=LATENCIES_KEPT)  # the latest plans
         self.plans_made = 0
         self.withdrawn_plans = 0  # queued plans whose reservations were gone (see flush)
+        self.plans_kept_ahead = 0  # plans beginning with the robot's current plan (real time)
         self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ack_ms = 0  # this cycle's RealTime.plan_ack_ms (0 in lockstep)
+        self._commit_ms = 0  # this cycle's RealTime.commit_ms (0 in lockstep)
         self._next_robot = 0  # where the next cycle starts (a budgeted cycle's round-robin)
         self.deferred_robots = 0  # robots a budgeted cycle did not reach, summed over cycles
         self.short_cycles = 0  # cycles cut short by their budget
@@ -550,6 +570,7 @@ class FleetManager:
             carrying=request.carrying,
             loaded_forbidden=request.loaded_forbidden,
             max_expansions=self.config.plan_expansions // 4,
+            prefix=request.prefix,
         )
 
     # the cycle ----------------------------------------------------------------------------
@@ -561,6 +582,7 @@ class FleetManager:
         """
         self.now_ms = now_ms
         self._plan_ack_ms = real_time.plan_ack_ms if real_time is not None else 0
+        self._commit_ms = real_time.commit_ms if real_time is not None else 0
         budget_s = real_time.budget_s if real_time is not None else None
         deadline = None if budget_s is None else time.perf_counter() + budget_s
         if now_ms - self._pruned_ms >= PRUNE_EVERY_MS or now_ms < self._pruned_ms:
@@ -612,6 +634,15 @@ class FleetManager:
         """
         self._withdraw_unreserved()
         out, self._out = self._out, Outbox()
+        for message in out.plans:
+            view = self.robots.get(message.robot_id)
+            if view is not None:
+                view.published, view.published_id = view.reserved, message.plan_id
+                view.published_ms = self.now_ms
+        for command in out.commands:
+            view = self.robots.get(command.robot_id)
+            if view is not None and command.kind != pb.ROBOT_COMMAND_KIND_RECOMMISSION:
+                view.published, view.published_id = None, ""
         return out
 
     def _withdraw_unreserved(self) -> None:
@@ -808,13 +839,20 @@ class FleetManager:
 
     # planning ---------------------------------------------------------------------------
     def _request(self, view: RobotView, job: Job | None) -> PlanRequest | None:
-        """The plan request for the robot's current phase, from where it is now."""
+        """The plan request for the robot's current phase, from where it is now (or, in
+        real time, from where its current plan puts it by the time a new plan reaches it)."""
         start_ms = self.now_ms + self.config.lead_ms
         start, heading_to = view.resource, None
         if is_lane(start):
             heading_to = self._heading_to(view)
             if heading_to is None:
                 return None
+        prefix: tuple[Step, ...] = ()
+        committed = self._committed(view, heading_to)
+        if committed:
+            prefix = committed[:-2]
+            lane, after = committed[-2], committed[-1]
+            start, heading_to, start_ms = lane.resource, after.resource, lane.enter_ms
         carrying = bool(view.carried_rack)
         forbidden = self._occupied_rack_nodes() if carrying else frozenset()
         hold = self.config.goal_hold_ms
@@ -846,7 +884,51 @@ class FleetManager:
             carrying=carrying,
             loaded_forbidden=forbidden,
             max_expansions=self.config.plan_expansions,
+            prefix=prefix,
         )
+
+    def _committed(self, view: RobotView, heading_to: str | None) -> tuple[Step, ...]:
+        """The steps of the robot's current plan from where it was seen through the first
+        lane it may still be on ``commit_ms`` from now, and the node after that lane (see
+        "Real time"); empty when nothing is to be kept: in lockstep, a robot not following
+        the plan last published for it (nor about to), a plan ending before then, steps no
+        longer free.
+
+        A robot late on its plan is taken to drive it as late as it is now: the steps kept
+        are delayed alike. The plan may be released already (to plan the robot around
+        another one, or replaced by a plan queued this cycle and never published): the
+        steps kept must then be free of what took its place."""
+        plan = view.published
+        if self._commit_ms <= 0 or plan is None:
+            return ()
+        if (
+            view.sim_plan_id != view.published_id
+            and self.now_ms - view.published_ms >= self._plan_ack_ms
+        ):
+            return ()  # (a plan on its way is followed once it arrives, as the one kept)
+        here = _step_at(plan.steps, view.resource, heading_to)
+        if here is None:
+            return ()
+        late = view.delay_ms
+        steps = [
+            dataclasses.replace(s, enter_ms=s.enter_ms + late, exit_ms=s.exit_ms + late)
+            for s in plan.steps[here:]
+        ]
+        horizon = self.now_ms + self._commit_ms
+        lane = next(
+            (
+                c
+                for c in range(len(steps) - 1)
+                if is_lane(steps[c].resource) and steps[c].exit_ms >= horizon
+            ),
+            None,
+        )
+        if lane is None or lane == 0:  # on that lane already: planned from there
+            return ()
+        kept = tuple(steps[: lane + 2])
+        if not self.table.steps_free(view.id, kept[:-2]):
+            return ()
+        return kept
 
     def _plan_current(self, view: RobotView, job: Job | None, cause: int, detail: str = "") -> bool:
         """Plan the robot's current phase and queue the plan; False (robot failed) if none."""
@@ -868,7 +950,9 @@ class FleetManager:
         protected = {v.id for v in self._robots() if is_lane(v.resource) or v.id == view.id}
         started = time.perf_counter()
         try:
-            plan = self.table.submit(request, protected=protected, now_ms=self.now_ms)
+            # The robots the repair may move: those not under way by the time plans arrive.
+            moved_after = self.now_ms + self._commit_ms
+            plan = self.table.submit(request, protected=protected, now_ms=moved_after)
         except NoPlan as exc:
             self._failed(view, exc.reason)
             return False
@@ -904,6 +988,7 @@ class FleetManager:
         job: Job | None,
     ) -> None:
         view.plan_id = f"{view.id}-{next(self._plan_ids)}"
+        self.plans_kept_ahead += bool(plan.request.prefix)
         view.plan_sent_ms = self.now_ms
         view.reserved = plan
         view.replan_at_ms = None
@@ -1165,3 +1250,14 @@ class FleetManager:
     def open_orders(self) -> list[Job]:
         """Every order not finished yet."""
         return [j for j in self._active.values() if j.open and not j.synthetic]
+
+
+def _step_at(steps: Sequence[Step], resource: str, heading_to: str | None) -> int | None:
+    """The index of the first step on ``resource`` (on a lane: driven towards
+    ``heading_to``), or None."""
+    for i, step in enumerate(steps):
+        if step.resource != resource:
+            continue
+        if heading_to is None or (i + 1 < len(steps) and steps[i + 1].resource == heading_to):
+            return i
+    return None

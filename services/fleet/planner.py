@@ -168,6 +168,11 @@ class PlanRequest:
     ``blocks``: extra hard blocks for this search; ``slow``: extra slow zones (region 3).
     ``ignore_owners``: owners whose intervals do not bind this robot (its own region-2 block).
     ``max_expansions`` / ``deadline_s``: search budget (states expanded / wall-clock seconds).
+    ``prefix``: steps of the robot's current plan it is committed to before ``start`` (a
+    moving robot, planned in real time, will have driven on by the time the plan reaches it):
+    they are kept as they are, the plan's steps begin with them, and the search starts where
+    they end. The last prefix step is a node, an end of the lane ``start``, left at
+    ``start_ms``; the prefix must still be free of other owners and blocks.
     """
 
     owner: str
@@ -186,6 +191,24 @@ class PlanRequest:
     ignore_owners: frozenset[str] = frozenset()
     max_expansions: int | None = None
     deadline_s: float | None = None
+    prefix: tuple[Step, ...] = ()
+
+    def without_prefix(self, now_ms: int) -> PlanRequest:
+        """The same request from where its prefix begins, at ``now_ms`` at the earliest (a
+        request without one is returned as it is, ``start_ms`` raised to ``now_ms``)."""
+        if not self.prefix:
+            return dataclasses.replace(self, start_ms=max(self.start_ms, now_ms))
+        first = self.prefix[0]
+        heading_to = None
+        if is_lane(first.resource):
+            heading_to = self.prefix[1].resource if len(self.prefix) > 1 else self.heading_to
+        return dataclasses.replace(
+            self,
+            start=first.resource,
+            heading_to=heading_to,
+            start_ms=max(first.enter_ms, now_ms),
+            prefix=(),
+        )
 
 
 class FreeOptimum:
@@ -1247,6 +1270,8 @@ class ReservationTable:
 
     def _plan(self, request: PlanRequest, budget: _Budget | None = None) -> Plan:
         query = self.query(request)
+        if request.prefix and not self.steps_free(request.owner, request.prefix, request):
+            raise NoPlan(request.owner, "the steps it is committed to are taken")
         # Searched only when read (see FreeOptimum), with the request's own budget: this
         # query, not the repair's narrower one below.
         free = FreeOptimum(self._free_lower_bound(query), functools.partial(self._free_ms, query))
@@ -1264,15 +1289,33 @@ class ReservationTable:
             raise
         if budget is not None:
             budget.left -= max(timed.expansions, 1)
+        goal_action = request.goal_action
         return Plan(
             owner=request.owner,
-            steps=tuple(_steps(timed, query, request.start_action, request.goal_action)),
+            steps=(*request.prefix, *_steps(timed, query, request.start_action, goal_action)),
             arrival_ms=timed.arrival_ms,
             start_ms=request.start_ms,
             free_optimum=free,
             expansions=timed.expansions,
             request=request,
         )
+
+    def steps_free(
+        self, owner: str, steps: Iterable[Step], request: PlanRequest | None = None
+    ) -> bool:
+        """Whether ``steps`` (each plus the margin) are free of every owner's reservations and
+        blocks but ``owner``'s own (and ``request``'s ``ignore_owners``), and of ``request``'s
+        extra blocks."""
+        ignore = {owner, *(request.ignore_owners if request is not None else ())}
+        blocks = request.blocks if request is not None else {}
+        margin = self.config.margin_ms
+        for step in steps:
+            if not self.timelines.is_free(step.resource, step.enter_ms, step.exit_ms, ignore):
+                return False
+            for start, end in blocks.get(step.resource, ()):
+                if start < step.exit_ms + margin and step.enter_ms < end:
+                    return False
+        return True
 
     def _free_ms(self, query: Query) -> int:
         return self._free_timing(query)[0]
@@ -1344,6 +1387,21 @@ class ReservationTable:
             raise ValueError("a start action needs a start node other than the goal")
         if request.goal_hold_ms is not None and request.goal_hold_ms < 0:
             raise ValueError(f"goal_hold_ms must be >= 0, got {request.goal_hold_ms}")
+        if request.prefix:
+            self._check_prefix(request)
+
+    def _check_prefix(self, request: PlanRequest) -> None:
+        prefix, graph = request.prefix, self.graph
+        last = prefix[-1]
+        if request.heading_to is None or is_lane(last.resource):
+            raise ValueError("a prefix ends on a node, and the plan goes on along a lane")
+        if request.heading_to == last.resource or last.resource not in graph.ends[request.start]:
+            raise ValueError(f"the prefix ends on {last.resource!r}, not at {request.start!r}")
+        if last.exit_ms != request.start_ms:
+            raise ValueError(f"the prefix leaves {last.resource!r} at {last.exit_ms}, not start_ms")
+        for before, after in itertools.pairwise(prefix):
+            if after.resource not in graph or after.enter_ms != before.exit_ms:
+                raise ValueError(f"prefix step {after.resource!r} does not follow its step before")
 
     # reserving -----------------------------------------------------------------------------
     def reserve(self, plan: Plan) -> None:
@@ -1545,7 +1603,7 @@ class ReservationTable:
         KeyError if ``owner`` holds no plan."""
         request = self.plans[owner].request
         if start is not None:
-            request = dataclasses.replace(request, start=start, heading_to=heading_to)
+            request = dataclasses.replace(request, start=start, heading_to=heading_to, prefix=())
         if start_ms is not None:
             request = dataclasses.replace(request, start_ms=start_ms)
         return self.submit(request, protected=protected, now_ms=start_ms, repair=repair)
@@ -1655,7 +1713,7 @@ class ReservationTable:
         made: list[Plan] = []
         try:
             for old in order:
-                again = dataclasses.replace(old.request, start_ms=max(old.request.start_ms, now_ms))
+                again = old.request.without_prefix(now_ms)
                 plan = self._plan(again, budget)
                 self.reserve(plan)
                 made.append(plan)

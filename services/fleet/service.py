@@ -108,6 +108,7 @@ class FleetLoop:
             "ticks_skipped": self.participant.skipped,
             "ignored_states": manager.ignored_states,
             "withdrawn_plans": manager.withdrawn_plans,
+            "plans_kept_ahead": manager.plans_kept_ahead,
             "short_cycles": manager.short_cycles,
             "deferred_robots": manager.deferred_robots,
         }

@@ -28,6 +28,7 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -91,12 +92,23 @@ class ActivePlan:
 
 
 def validate_plan(
-    plan: pb.TimedPlan, graph: ResourceGraph, current: str, heading_to: str | None
+    plan: pb.TimedPlan,
+    graph: ResourceGraph,
+    current: str,
+    heading_to: str | None,
+    driven: Sequence[Step] = (),
+    now_ms: int | None = None,
 ) -> ActivePlan:
     """Check ``plan`` against the resource graph and where the robot is; build its geometry.
 
     ``current`` is the resource the robot occupies; ``heading_to`` the node it is driving to
-    when ``current`` is a lane. Raises PlanError naming the first problem.
+    when ``current`` is a lane. ``driven``: the steps of the robot's current plan it has left,
+    in order. A plan may begin with steps the robot has driven since it was made (a fleet
+    manager in real time keeps them, see ``services.fleet.manager``): if it does not start
+    where the robot is, but its first steps are on the resources the robot has just left, in
+    the order it left them, and the next one is where it is, they are skipped, provided the
+    robot is not early there (at ``now_ms``, by more than ``DRIVEN_EARLY_TOLERANCE_MS``: its
+    reservation there would not have begun). Raises PlanError naming the first problem.
     """
     name = f"plan {plan.plan_id!r} for {plan.robot_id!r}"
     if not plan.steps:
@@ -111,6 +123,18 @@ def validate_plan(
             raise PlanError(f"{name}: step {i} ({step.resource}) goes backwards in time")
         if i and step.enter_ms > steps[i - 1].exit_ms:
             raise PlanError(f"{name}: gap before step {i} ({step.resource})")
+    if not _starts_here(steps, 0, current, heading_to):
+        skip = _driven_prefix(steps, current, heading_to, driven)
+        if (
+            skip
+            and now_ms is not None
+            and steps[skip].enter_ms > now_ms + DRIVEN_EARLY_TOLERANCE_MS
+        ):
+            raise PlanError(
+                f"{name}: the robot has driven on to {current!r}, "
+                f"{steps[skip].enter_ms - now_ms} ms before the plan enters it"
+            )
+        steps = steps[skip:]
     if steps[0].resource != current:
         raise PlanError(f"{name}: starts at {steps[0].resource!r} but the robot is on {current!r}")
     # Expand into a strict node/lane alternation starting and ending at a node.
@@ -173,6 +197,35 @@ def validate_plan(
     return ActivePlan(plan.plan_id, plan.job_id, steps, node_steps, node_ids, node_s, xy, hold)
 
 
+DRIVEN_EARLY_TOLERANCE_MS = 500
+"""How early a robot may be on the step it has driven on to (see :func:`validate_plan`):
+half of the planner's clearance margin, which follows every reservation."""
+
+
+def _starts_here(steps: Sequence[Step], j: int, current: str, heading_to: str | None) -> bool:
+    """Whether ``steps[j:]`` starts where the robot is (on a lane: driving the same way)."""
+    if steps[j].resource != current:
+        return False
+    return not is_lane(current) or (j + 1 < len(steps) and steps[j + 1].resource == heading_to)
+
+
+def _driven_prefix(
+    steps: Sequence[Step], current: str, heading_to: str | None, driven: Sequence[Step]
+) -> int:
+    """How many leading ``steps`` the robot has driven already (see :func:`validate_plan`):
+    the least ``j`` with ``steps[j:]`` starting where the robot is and the resources of
+    ``steps[:j]`` those of the last ``j`` steps of ``driven``, or 0. Their times do not
+    matter: the robot has left them (a fleet manager may keep them timed as the robot
+    drove them, late, rather than as they were planned)."""
+    for j in range(1, min(len(steps), len(driven) + 1)):
+        if _starts_here(steps, j, current, heading_to) and all(
+            a.resource == b.resource
+            for a, b in zip(steps[:j], driven[len(driven) - j :], strict=True)
+        ):
+            return j
+    return 0
+
+
 @dataclass(slots=True)
 class Robot:
     """A simulated robot: where it is, how fast it goes, what it carries and does."""
@@ -213,6 +266,16 @@ class Robot:
         if self.plan is not None and is_lane(self.resource):
             return self.plan.node_ids[self.k + 1]
         return None
+
+    def driven(self) -> Sequence[Step]:
+        """The steps of the plan being executed that the robot has left, in order."""
+        plan = self.plan
+        if plan is None or self.halted:
+            return ()
+        here = plan.node_steps[self.k]
+        if is_lane(self.resource):
+            here += 1
+        return plan.steps[:here]
 
     def adopt(self, plan: ActivePlan) -> None:
         """Start executing a validated plan from where the robot is (node or mid-lane)."""

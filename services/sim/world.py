@@ -143,7 +143,9 @@ class World:
             self._reject(plan, f"unknown robot {plan.robot_id!r}")
             return False
         try:
-            active = validate_plan(plan, self.graph, robot.resource, robot.heading_to)
+            active = validate_plan(
+                plan, self.graph, robot.resource, robot.heading_to, robot.driven(), self.t_ms
+            )
         except PlanError as exc:
             self._reject(plan, str(exc))
             # Fail safe: the fleet manager gave the old plan's reservations to this one, so

@@ -468,3 +468,59 @@ def test_a_plan_on_its_way_is_not_taken_for_a_lost_one(layout):
     assert patient == 0
     hasty = _restarts_with_plans_delayed(layout, RealTime(budget_s=None, plan_ack_ms=0), 5)
     assert hasty > 5
+
+
+def _human_replans_with_plans_delayed(layout, commit_ms: int, delay_steps: int) -> Run:
+    """Plans reach the simulator ``delay_steps`` cycles late, and every 3 s a worker's
+    window lands on a lane 2.5 s or more ahead of each moving robot: each is planned again
+    around it while it drives on."""
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R0{i + 10}") for i in range(8)]
+    real_time = RealTime(budget_s=None, commit_ms=commit_ms)
+    run = Run(layout, few_robots(orders), real_time=real_time)
+    world, fleet = run.world, run.fleet
+    in_flight: list[tuple[int, pb.TimedPlan]] = []
+    while world.t_ms < 120_000:
+        fleet.observe(world.robot_states(), run.events)
+        if world.tick % 30 == 5:
+            for view in fleet._robots():
+                plan = view.reserved
+                if view.motion != pb.MOTION_STATE_MOVING or plan is None or view.held:
+                    continue
+                ahead = [
+                    s for s in plan.steps if "|" in s.resource and s.enter_ms >= world.t_ms + 2500
+                ]
+                if ahead:
+                    window = pb.PlanStep(
+                        resource=ahead[0].resource,
+                        enter_ms=ahead[0].enter_ms - 500,
+                        exit_ms=ahead[0].exit_ms + 3000,
+                    )
+                    fleet.set_human_windows(f"h-{view.id}", [window])
+        out = fleet.step(world.t_ms, real_time)
+        for command in out.commands:
+            world.apply_command(command)
+        in_flight += [(world.tick + delay_steps, plan) for plan in out.plans]
+        for plan in [p for due, p in in_flight if due <= world.tick]:
+            run.rejected += not world.apply_plan(plan)
+        in_flight = [(due, p) for due, p in in_flight if due > world.tick]
+        step = world.step()
+        run.events = step.events
+        for order in step.orders:
+            fleet.add_order(order)
+    assert world.counters.collisions == 0
+    return run
+
+
+@pytest.mark.parametrize("delay_steps", [5, 8])
+def test_robots_planned_again_while_they_drive_keep_their_plan_until_the_new_one_comes(
+    layout, delay_steps
+):
+    """Plans 0.5 or 0.8 s late: planned from where they were seen, robots had driven on by
+    then, and the simulator rejected the plan (the robot stopped and was planned again);
+    keeping the plan they drive for ``commit_ms`` they take the new one where they are."""
+    seen = _human_replans_with_plans_delayed(layout, commit_ms=0, delay_steps=delay_steps)
+    assert seen.fleet.plans_kept_ahead == 0
+    assert seen.rejected > 20
+    kept = _human_replans_with_plans_delayed(layout, commit_ms=1000, delay_steps=delay_steps)
+    assert kept.fleet.plans_kept_ahead > 20
+    assert kept.rejected <= 1

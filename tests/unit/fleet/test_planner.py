@@ -753,6 +753,51 @@ def test_a_plan_can_start_on_the_lane_the_robot_is_driving_along():
         table.plan(PlanRequest("r1", "a0|a1", "a4", 1000, heading_to="a5"))
 
 
+def _kept_ahead(table: ReservationTable) -> tuple[PlanRequest, tuple]:
+    """r1's plan a0 -> a8, reserved, and a request planning it again to a3 that keeps its
+    steps up to a2 and searches on from the lane a2|a3."""
+    first = table.plan_and_reserve("r1", "a0", "a8", 0, repair=False)
+    lane = next(i for i, s in enumerate(first.steps) if s.resource == "a2|a3")
+    prefix = first.steps[:lane]
+    request = PlanRequest(
+        "r1", "a2|a3", "a3", first.steps[lane].enter_ms, heading_to="a3", prefix=prefix
+    )
+    return request, prefix
+
+
+def test_a_plan_keeps_the_steps_it_is_committed_to_and_searches_on_from_their_end():
+    table = corridor_table()
+    request, prefix = _kept_ahead(table)
+    plan = table.submit(request, repair=False)
+    assert plan.steps[: len(prefix)] == prefix
+    rest = plan.steps[len(prefix) :]
+    assert rest[0].resource == "a2|a3" and rest[0].enter_ms == request.start_ms
+    assert shape_problems(plan.steps, table.graph, "a0", 0) == []
+    assert plan.steps[-1].resource == "a3"
+    assert table.plans["r1"] is plan
+    assert table.steps_free("r2", prefix) is False  # reserved for r1
+
+
+def test_kept_steps_that_are_no_longer_free_give_no_plan_and_bad_ones_an_error():
+    table = corridor_table()
+    request, prefix = _kept_ahead(table)
+    table.block("human:h1", "a1", prefix[2].enter_ms, prefix[2].exit_ms + 1)
+    with pytest.raises(NoPlan, match="committed"):
+        table.submit(request, repair=False)
+    assert table.plans["r1"].request.goal == "a8"  # the old plan is kept
+    table.release("human:h1")
+    with pytest.raises(ValueError, match="not start_ms"):
+        table.plan(dataclasses.replace(request, start_ms=request.start_ms + 1))
+    with pytest.raises(ValueError, match="ends on"):
+        table.plan(dataclasses.replace(request, prefix=prefix[:-2]))
+    with pytest.raises(ValueError, match="does not follow"):
+        gap = dataclasses.replace(prefix[1], enter_ms=prefix[1].enter_ms - 1)
+        table.plan(dataclasses.replace(request, prefix=(prefix[0], gap, *prefix[2:])))
+    # Planned again from where the kept steps begin (the repair's victims are).
+    again = request.without_prefix(now_ms=0)
+    assert (again.start, again.heading_to, again.start_ms, again.prefix) == ("a0", None, 0, ())
+
+
 def test_to_timed_plan_copies_steps_and_ids():
     table = corridor_table()
     plan = table.plan(PlanRequest("r1", "a0", "a2", 0, goal_action=pb.STEP_ACTION_LIFT))

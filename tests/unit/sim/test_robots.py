@@ -206,3 +206,109 @@ def test_any_timed_plan_is_followed_without_delay(length, start, hold):
         delays.append(world.robots["r1"].delay_ms)
     assert world.robots["r1"].node == f"a{length - 1}"
     assert max(delays) <= 3 * PERIOD
+
+
+def _driving(world: World, path: list[str], until_ms: int) -> pb.TimedPlan:
+    layout = world.layout
+    plan = timed_plan(layout, path, 0, robot_id="r1", plan_id="first")
+    assert world.apply_plan(plan)
+    run_until(world, until_ms)
+    return plan
+
+
+def _continued(old: pb.TimedPlan, keep: int, last: str, plan_id: str) -> pb.TimedPlan:
+    """A plan beginning with ``old``'s first ``keep`` steps (ending on a corridor node), then
+    on along the corridor, slower, to ``a6`` and on to ``last``."""
+    new = pb.TimedPlan(plan_id=plan_id, robot_id="r1")
+    new.steps.extend(old.steps[:keep])
+    t = old.steps[keep - 1].exit_ms
+    node = old.steps[keep - 1].resource
+    tail = [f"a{i}" for i in range(int(node[1:]) + 1, 7)] + ([last] if last != "a6" else [])
+    for nxt in tail:
+        new.steps.add(resource=f"{min(node, nxt)}|{max(node, nxt)}", enter_ms=t, exit_ms=t + 2000)
+        new.steps.add(resource=nxt, enter_ms=t + 2000, exit_ms=t + 2000)
+        t, node = t + 2000, nxt
+    new.steps[-1].exit_ms = t + 5000
+    return new
+
+
+def test_a_plan_beginning_with_steps_the_robot_has_driven_is_adopted_where_it_is():
+    """A fleet manager in real time keeps the steps a robot drives while its new plan is on
+    the way: the simulator skips those it has left and drives on without stopping."""
+    world = World(corridor(), scenario())
+    old = _driving(world, [f"a{i}" for i in range(8)], 3500)
+    robot = world.robots["r1"]
+    here = robot.resource
+    assert here.count("|") == 1 and robot.speed > 0.5  # mid-lane, moving
+    current = next(i for i, s in enumerate(old.steps) if s.resource == here)
+    # The old plan up to and including the current lane's start, then its own route on.
+    kept = _continued(old, current + 2, "c7", "kept")
+    speed = robot.speed
+    assert world.apply_plan(kept), world.step().events
+    assert robot.plan_id == "kept" and robot.resource == here and robot.speed == speed
+    run_until(world, kept.steps[-1].exit_ms)
+    assert robot.node == "c7"
+
+
+def test_the_driven_steps_may_be_timed_as_they_were_driven_not_as_planned():
+    world = World(corridor(), scenario())
+    old = _driving(world, [f"a{i}" for i in range(8)], 3500)
+    current = next(i for i, s in enumerate(old.steps) if s.resource == world.robots["r1"].resource)
+    late = _continued(old, current + 2, "a6", "late")
+    for step in late.steps:  # the fleet manager's guess: the robot 300 ms late all along
+        step.enter_ms, step.exit_ms = step.enter_ms + 300, step.exit_ms + 300
+    assert world.apply_plan(late)
+    assert world.robots["r1"].plan_id == "late"
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ("other route", "robot is on"),  # the first steps are not where the robot came from
+        ("early", "before the plan enters it"),  # driven on to where it is not reserved yet
+    ],
+)
+def test_a_plan_whose_first_steps_the_robot_did_not_drive_is_rejected(change, reason):
+    world = World(corridor(), scenario())
+    old = _driving(world, [f"a{i}" for i in range(8)], 3500)
+    robot = world.robots["r1"]
+    current = next(i for i, s in enumerate(old.steps) if s.resource == robot.resource)
+    plan = _continued(old, current + 2, "a6", "bad")
+    if change == "other route":
+        plan.steps[0].resource = "b3"
+    else:
+        shift = 2 * 1000  # the lane it is on entered 2 s from now
+        for step in plan.steps[current:]:
+            step.enter_ms, step.exit_ms = step.enter_ms + shift, step.exit_ms + shift
+        for step in plan.steps[:current]:
+            step.exit_ms += shift if step is plan.steps[current - 1] else 0
+    assert not world.apply_plan(plan)
+    rejected = [e.plan_rejected for e in world.step().events if e.HasField("plan_rejected")]
+    assert reason in rejected[0].reason
+
+
+def test_a_lane_driven_there_and_back_is_matched_by_the_way_the_robot_drives_it():
+    """On the way back along a lane, a plan beginning with the way out is the robot's past."""
+    world = World(corridor(), scenario())
+    layout = world.layout
+    there = timed_plan(layout, ["a2", "a3", "b3"], 0, robot_id="r1", plan_id="there")
+    world.robots["r1"].node = "a2"
+    world.robots["r1"].x = 2.0
+    assert world.apply_plan(there)
+    arrive = there.steps[-1].enter_ms
+    back = pb.TimedPlan(plan_id="back", robot_id="r1")
+    back.steps.extend(there.steps)
+    back.steps[-1].exit_ms = arrive
+    back.steps.add(resource="a3|b3", enter_ms=arrive, exit_ms=arrive + 3000)
+    back.steps.add(resource="a3", enter_ms=arrive + 3000, exit_ms=arrive + 9000)
+    assert world.apply_plan(back)  # the robot is at a2: the whole plan is ahead of it
+    robot = world.robots["r1"]
+    while not (robot.resource == "a3|b3" and robot.heading_to == "a3"):
+        world.step()
+    again = pb.TimedPlan(plan_id="again", robot_id="r1")
+    again.steps.extend(back.steps)
+    assert robot.resource == again.steps[3].resource  # the way out: a3|b3 towards b3
+    assert world.apply_plan(again)
+    assert robot.plan_id == "again" and robot.heading_to == "a3"
+    run_until(world, arrive + 4000)
+    assert robot.node == "a3"
