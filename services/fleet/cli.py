@@ -27,6 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         help="real time: sim ms a stopped robot may take to report its new plan (default 2000)",
     )
+    parser.add_argument(
+        "--commit-ms",
+        type=int,
+        help="real time: sim ms of its current plan a robot planned again keeps, for the new "
+        "plan to reach it (default 1000; 0: none)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

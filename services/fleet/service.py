@@ -54,6 +54,13 @@ class FleetSettings(ServiceSettings):
         description="real time only: sim ms a stopped robot may take to report the plan last "
         "sent to it before it is taken to have lost it (lockstep: the next state)",
     )
+    commit_ms: int = Field(
+        1000,
+        ge=0,
+        description="real time only: sim ms of its current plan a robot planned again keeps "
+        "(the time a plan may take to reach it; 0: planned from where it was seen, as in "
+        "lockstep)",
+    )
 
 
 def bus_inputs(keys: Keys) -> BusInputs:
@@ -135,6 +142,7 @@ class FleetLoop:
         real_time = RealTime(
             budget_s=settings.cycle_budget_ms / 1000 if settings.cycle_budget_ms > 0 else None,
             plan_ack_ms=int(settings.plan_ack_ms),
+            commit_ms=int(settings.commit_ms),
         )
         while not ctx.stopping.is_set():
             # Requests made during tick k (stamped k) are answered after tick k's work and
