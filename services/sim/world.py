@@ -31,6 +31,7 @@ is approaching) are left to the planner and counted by the judge.
 
 from __future__ import annotations
 
+import logging
 from collections import defaultdict
 from dataclasses import dataclass, field
 
@@ -43,6 +44,8 @@ from services.common.routes import HumanRoutes
 from services.sim.humans import Assignment, Deviation, Human
 from services.sim.robots import PlanError, Robot, validate_plan
 from services.sim.scenario import Scenario, rack_front
+
+log = logging.getLogger("aisle.sim")
 
 ENCOUNTER_HYSTERESIS_M = 0.25
 _BLOCK_LOOKAHEAD_M = 3.0  # beyond braking distance at top speed
@@ -682,12 +685,38 @@ class World:
             if pair not in self._colliding:
                 self.counters.collisions += 1
                 res_a, res_b = pairs[pair]
+                log.warning(
+                    "collision",
+                    extra={
+                        "sim_ms": self.t_ms,
+                        "resources": [res_a, res_b],
+                        "robots": [self._describe(self.robots[rid]) for rid in pair],
+                    },
+                )
                 self._event(
                     collision=pb.Collision(
                         robot_a=pair[0], robot_b=pair[1], resource_a=res_a, resource_b=res_b
                     )
                 )
         self._colliding = set(pairs)
+
+    def _describe(self, robot: Robot) -> dict[str, object]:
+        """What an operator needs to tell why a robot is where it is (for the collision log)."""
+        plan = robot.plan
+        return {
+            "id": robot.id,
+            "resource": robot.resource,
+            "motion": pb.MotionState.Name(robot.motion),
+            "plan": plan.plan_id if plan else "",
+            "next": plan.node_ids[robot.k + 1] if plan and robot.k + 1 < len(plan.node_ids) else "",
+            "due": next(
+                (st.resource for st in plan.steps if st.enter_ms <= self.t_ms < st.exit_ms), ""
+            )
+            if plan
+            else "",
+            "delay_ms": robot.delay_ms,
+            "halted": robot.halted,
+        }
 
     # outputs ------------------------------------------------------------------------------
     def counter_values(self) -> dict[str, int]:

@@ -1,6 +1,7 @@
 """The simulated world: workers, safety, the judge's counters, determinism."""
 
 import json
+import logging
 import math
 
 import numpy as np
@@ -211,6 +212,25 @@ def test_collision_monitor_reports_a_deliberately_conflicting_pair():
     assert world.counters.collisions == 1, "counted once per pair and overlap"
     assert {collisions[0].robot_a, collisions[0].robot_b} == {"r1", "r2"}
     assert {collisions[0].resource_a, collisions[0].resource_b} & {"c7"}
+
+
+def test_a_collision_is_logged_with_what_each_robot_was_doing(caplog):
+    layout = corridor()
+    world = World(layout, scenario({"r1": "a0", "r2": "c7"}))
+    world.apply_plan(
+        timed_plan(layout, [f"a{i}" for i in range(10)], 0, robot_id="r1", plan_id="through")
+    )
+    with caplog.at_level(logging.WARNING, logger="aisle.sim"):
+        step_until(world, 15_000)
+    [record] = [r for r in caplog.records if r.getMessage() == "collision"]
+    mover, stander = sorted(record.robots, key=lambda r: r["id"])
+    assert mover["plan"] == "through" and mover["motion"] == "MOTION_STATE_MOVING"
+    assert mover["due"] == mover["resource"], "on time: where its plan has it"
+    assert stander == {
+        "id": "r2", "resource": "c7", "motion": "MOTION_STATE_STOPPED", "plan": "",
+        "next": "", "due": "", "delay_ms": 0, "halted": False,
+    }  # fmt: skip
+    assert "c7" in record.resources
 
 
 def test_robots_do_not_drive_into_each_other_head_on():
