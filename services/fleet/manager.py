@@ -895,9 +895,11 @@ class FleetManager:
         longer free.
 
         A robot late on its plan is taken to drive it as late as it is now: the steps kept
-        are delayed alike. The plan may be released already (to plan the robot around
-        another one, or replaced by a plan queued this cycle and never published): the
-        steps kept must then be free of what took its place."""
+        are delayed alike. A robot standing while late does not drive its plan (a worker, an
+        obstacle or its expired reservations hold it): it is planned from where it stands.
+        The plan may be released already (to plan the robot around another one, or replaced
+        by a plan queued this cycle and never published): the steps kept must then be free
+        of what took its place."""
         plan = view.published
         if self._commit_ms <= 0 or plan is None:
             return ()
@@ -910,6 +912,8 @@ class FleetManager:
         if here is None:
             return ()
         late = view.delay_ms
+        if late > 0 and view.motion != pb.MOTION_STATE_MOVING:
+            return ()  # standing while late (held up, or stopped past its reservations)
         steps = [
             dataclasses.replace(s, enter_ms=s.enter_ms + late, exit_ms=s.exit_ms + late)
             for s in plan.steps[here:]

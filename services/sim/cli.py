@@ -40,6 +40,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--human-plans", choices=["self", "hap"], help="who plans the workers (default self)"
     )
     parser.add_argument(
+        "--late-stop-ms",
+        type=int,
+        help="a robot this late on its plan goes no further than the next node until it is "
+        "planned again: its reservations have run out (default 1000; 0: off)",
+    )
+    parser.add_argument(
         "--wait-for", help="comma-separated lockstep participants to wait for before starting"
     )
 

@@ -71,6 +71,11 @@ class SimSettings(ServiceSettings):
         False, description="also record every plan applied (large; for finding why robots met)"
     )
     human_plans: Literal["self", "hap"] = "self"
+    late_stop_ms: int = Field(
+        1000,
+        ge=0,
+        description="a robot this late on its plan stops at the next node until replanned (0: off)",
+    )
     wait_for: list[str] = Field(
         default_factory=list, description="lockstep participants to wait for before tick 0"
     )
@@ -112,7 +117,11 @@ def build_world(settings: SimSettings) -> tuple[World, Scenario, Layout]:
             assignments_per_human=max(30, int(duration / 20)),
             layout_ref=settings.layout,
         )
-    config = SimConfig(period_ms=settings.period_ms, human_plans=settings.human_plans)
+    config = SimConfig(
+        period_ms=settings.period_ms,
+        human_plans=settings.human_plans,
+        late_stop_ms=settings.late_stop_ms,
+    )
     return World(layout, scenario, config), scenario, layout
 
 

@@ -27,6 +27,12 @@ its path where another robot stands or which another robot's lane leads into (it
 reports itself blocked). The sensors watch only the robot's own path, so conflicts through
 geometry (a node beside the path closer than the footprint, a robot leaving a node another
 is approaching) are left to the planner and counted by the judge.
+
+Robots keep to their reservations: a robot more than ``late_stop_ms`` late on its plan (held
+up by a worker, an obstacle, a plan that came late) goes no further than the next node and
+waits there, reporting itself blocked, until the fleet manager plans it again. Its plan's
+places beyond were reserved only until then; robots that drove on late were how most
+collisions at 800 robots came about (an overloaded fleet replans late robots late).
 """
 
 from __future__ import annotations
@@ -47,6 +53,13 @@ from services.sim.scenario import Scenario, rack_front
 
 log = logging.getLogger("aisle.sim")
 
+
+def _nearest(*indices: int | None) -> int | None:
+    """The nearest of the path indices given (None: no limit)."""
+    given = [i for i in indices if i is not None]
+    return min(given) if given else None
+
+
 ENCOUNTER_HYSTERESIS_M = 0.25
 _BLOCK_LOOKAHEAD_M = 3.0  # beyond braking distance at top speed
 
@@ -59,6 +72,11 @@ class SimConfig:
     region3_speed: float = 0.5  # m/s inside safety region 3
     delay_report_ms: int = 1000  # report a delay each time it grows by this much
     human_plans: str = "self"  # "self": the sim plans its workers; "hap": wait for hap
+    late_stop_ms: int = 1000
+    """A robot this late on its plan drives no further than the next node until it gets a new
+    plan: its reservations have run out (the planner's clearance margin, 1 s, is what a step
+    is reserved past its exit), so driving on would take places given to other robots. 0:
+    robots drive on however late they are."""
 
 
 @dataclass(slots=True)
@@ -539,7 +557,7 @@ class World:
                     vmax,
                     limits.accel,
                     limits.decel,
-                    self._blocked_ahead(robot, occupied),
+                    _nearest(self._blocked_ahead(robot, occupied), self._late_stop(robot)),
                 )
             after = robot.resource
             self._at_station(robot, after, dt)
@@ -577,6 +595,18 @@ class World:
                     )
                 return j
         return None
+
+    def _late_stop(self, robot: Robot) -> int | None:
+        """Index (on the plan path) of the node a robot more than ``late_stop_ms`` late must
+        not drive into: the next one when it stands on a node, the one after when it is on a
+        lane (it gets off the lane, at the node ahead, and stops there)."""
+        plan, limit = robot.plan, self.config.late_stop_ms
+        if plan is None or limit <= 0 or robot.lateness_ms(self.t_ms) <= limit:
+            return None
+        k = robot.k
+        if robot.s <= plan.node_s[k] + 1e-6:
+            return k + 1
+        return k + 2 if k + 2 < len(plan.node_ids) else None
 
     def _do_action(self, robot: Robot, action: int, dt: int) -> None:
         plan = robot.plan

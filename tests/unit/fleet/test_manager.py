@@ -9,6 +9,7 @@ import pytest
 
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.resources import is_lane
 from services.fleet import manager as manager_module
 from services.fleet.manager import FleetManager, RealTime
 from services.fleet.planner import NoPlan
@@ -524,3 +525,23 @@ def test_robots_planned_again_while_they_drive_keep_their_plan_until_the_new_one
     kept = _human_replans_with_plans_delayed(layout, commit_ms=1000, delay_steps=delay_steps)
     assert kept.fleet.plans_kept_ahead > 20
     assert kept.rejected <= 1
+
+
+def test_a_robot_standing_while_late_is_planned_from_where_it_stands(layout):
+    """Kept steps are for robots driving their plan: one standing late (held by a worker, an
+    obstacle, or its simulator's stop at the end of its reservations) would be given steps
+    already past, and be late again as soon as the plan came."""
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R0{i + 10}") for i in range(4)]
+    real_time = RealTime(budget_s=None, commit_ms=1000)
+    run = Run(layout, few_robots(orders), real_time=real_time)
+    driving = None
+    while driving is None and run.world.t_ms < 60_000:
+        run.until(run.world.t_ms + 100)
+        for view in run.fleet._robots():
+            moving = view.motion == pb.MOTION_STATE_MOVING and not is_lane(view.resource)
+            if moving and run.fleet._committed(view, None):
+                driving = view
+                break
+    assert driving is not None, "a robot driving its plan keeps steps of it"
+    driving.delay_ms, driving.motion = 1500, pb.MOTION_STATE_BLOCKED
+    assert run.fleet._committed(driving, None) == ()

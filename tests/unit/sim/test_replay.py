@@ -27,7 +27,7 @@ from services.sim.replay import (
 )
 from services.sim.scenario import AssignmentSpec, DeviationSpec, HumanSpec, generate_scenario
 from services.sim.service import Recorder
-from services.sim.world import World
+from services.sim.world import SimConfig, World
 from tests.unit.sim.corridor import corridor, scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -44,6 +44,7 @@ def record_corridor(path: Path) -> tuple[Path, World]:
             humans=(worker,),
             deviations=(DeviationSpec("h1", 2.0, ("h9",), linger_s=2.0),),
         ),
+        SimConfig(late_stop_ms=0),  # no fleet replans r1 after the worker held it up
     )
     recorder = Recorder(path, world, world.scenario, "lockstep")
     world.apply_plan(

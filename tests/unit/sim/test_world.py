@@ -10,6 +10,7 @@ import pytest
 from services.common.kinematics import timed_plan
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.common.resources import is_lane
 from services.sim.humans import Human
 from services.sim.scenario import AssignmentSpec, DeviationSpec, HumanSpec, generate_scenario
 from services.sim.service import Recorder
@@ -169,7 +170,11 @@ def test_region1_stops_the_robot_and_counts_one_encounter_per_approach():
 def test_a_safety_stop_halts_a_driving_robot_and_it_reports_the_delay():
     layout = corridor(human_y=0.8)
     dwell = (("t", "h4", 20.0),)
-    world = World(layout, scenario({"r1": "a0"}, humans=(walker(dwell, start="h4"),)))
+    world = World(
+        layout,
+        scenario({"r1": "a0"}, humans=(walker(dwell, start="h4"),)),
+        SimConfig(late_stop_ms=0),  # no fleet here to replan it once slowed near the worker
+    )
     world.step()
     plan = timed_plan(layout, [f"a{i}" for i in range(9)], world.t_ms, robot_id="r1", plan_id="p")
     world.apply_plan(plan)
@@ -185,7 +190,11 @@ def test_a_safety_stop_halts_a_driving_robot_and_it_reports_the_delay():
 
 def test_region3_slows_the_robot():
     layout = corridor(human_y=2.5)  # inside region 3 (3 m), outside region 1
-    world = World(layout, scenario({"r1": "a0"}, humans=(walker((("t", "h0", 60.0),)),)))
+    world = World(
+        layout,
+        scenario({"r1": "a0"}, humans=(walker((("t", "h0", 60.0),)),)),
+        SimConfig(late_stop_ms=0),  # slowed, it falls behind its plan; no fleet replans it
+    )
     world.apply_plan(
         timed_plan(layout, [f"a{i}" for i in range(10)], 0, robot_id="r1", plan_id="p")
     )
@@ -197,6 +206,63 @@ def test_region3_slows_the_robot():
     far = [v for x, v in speeds if x > 4.0]
     assert max(near) <= 0.5 + 1e-9
     assert max(far) > 0.5
+
+
+def slowed_run(late_stop_ms: int) -> tuple[World, list[str]]:
+    """r1 drives a0 -> a9 past a worker standing inside region 3 (slowed to 0.5 m/s, it falls
+    behind its plan); returns the world after 20 s and the resources r1 was on, per cycle."""
+    layout = corridor(human_y=2.5)
+    world = World(
+        layout,
+        scenario({"r1": "a0"}, humans=(walker((("t", "h0", 60.0),)),)),
+        SimConfig(late_stop_ms=late_stop_ms),
+    )
+    world.apply_plan(
+        timed_plan(layout, [f"a{i}" for i in range(10)], 0, robot_id="r1", plan_id="p")
+    )
+    resources = []
+    while world.t_ms < 20_000:
+        world.step()
+        resources.append(world.robots["r1"].resource)
+    return world, resources
+
+
+def test_a_robot_late_past_its_reservations_stops_at_the_next_node_and_waits():
+    world, resources = slowed_run(late_stop_ms=1000)
+    robot = world.robots["r1"]
+    assert robot.resource in {f"a{i}" for i in range(1, 9)}, "short of its goal, on a node"
+    assert robot.motion == pb.MOTION_STATE_BLOCKED and robot.speed == 0.0
+    assert robot.delay_ms > 10_000, "and it says how late it is, for the fleet to replan it"
+    assert resources[-50:] == [robot.resource] * 50, "it waits there"
+    # The fleet plans it again from where it stands: it drives on.
+    layout = world.layout
+    stop = int(robot.resource[1:])
+    world.apply_plan(
+        timed_plan(
+            layout, [f"a{i}" for i in range(stop, 10)], world.t_ms, robot_id="r1", plan_id="q"
+        )
+    )
+    step_until(world, 60_000)
+    assert robot.resource == "a9" and robot.motion == pb.MOTION_STATE_STOPPED
+
+
+def test_with_late_stops_off_a_late_robot_drives_on_to_its_goal():
+    world, _ = slowed_run(late_stop_ms=0)
+    assert world.robots["r1"].resource == "a9"
+
+
+def test_a_robot_late_on_a_lane_gets_off_it_at_the_node_ahead():
+    world, resources = slowed_run(late_stop_ms=1000)
+    stop = world.robots["r1"].resource
+    first = resources.index(stop)
+    before = resources[first - 1]
+    assert is_lane(before) and stop in before.split("|"), "it came off a lane onto its stop"
+    limit = 1000
+    plan = world.robots["r1"].plan
+    assert plan is not None
+    enter = {st.resource: st.enter_ms for st in plan.steps}
+    # It was too late already on the lane before its stop, and drove on to the node.
+    assert first * 100 - enter[stop] > limit, "it was on the lane, already too late"
 
 
 def test_collision_monitor_reports_a_deliberately_conflicting_pair():
