@@ -200,6 +200,7 @@ class Monitor:
     position: dict[str, tuple[float, float]] = field(default_factory=dict)
     longest_still_s: float = 0.0  # the longest a robot holding a job stood still
     stuck: set[str] = field(default_factory=set)  # robots that stood still over stuck_s
+    stuck_state: dict[str, dict[str, Any]] = field(default_factory=dict)  # as last seen stuck
     _states_ms: int = -(10**9)
 
     def on_message(self, received: Any) -> None:
@@ -265,6 +266,18 @@ class Monitor:
                 self.longest_still_s = max(self.longest_still_s, still)
                 if still > self.stuck_s:
                     self.stuck.add(robot.id)
+                    self.stuck_state[robot.id] = {
+                        "id": robot.id,
+                        "node": robot.node,
+                        "motion": pb.MotionState.Name(robot.motion).removeprefix("MOTION_STATE_"),
+                        "mode": pb.RobotMode.Name(robot.mode).removeprefix("ROBOT_MODE_"),
+                        "plan": robot.plan_id,
+                        "delay_ms": int(robot.delay_ms),
+                        "order_status": pb.OrderStatusCode.Name(
+                            self.status.get(self.holder[robot.id], 0)
+                        ).removeprefix("ORDER_STATUS_CODE_"),
+                        "still_s": round(still, 1),
+                    }
 
     def counts(self) -> dict[str, int]:
         """Orders by latest status, and the totals."""
@@ -493,6 +506,7 @@ def _figures(
         replans = dict(monitor.replans)
         first, last = monitor.first_tick, monitor.last_tick
         stuck, longest_still = sorted(monitor.stuck), monitor.longest_still_s
+        stuck_states = [monitor.stuck_state[r] for r in stuck]
     sim_health = health.get("sim", {})
     cycles = sim_health.get("cycles", 0)
     half = [r for r in series if r["sim_s"] >= o.duration / 2]
@@ -536,6 +550,9 @@ def _figures(
             "count": len(stuck),
             "ids": stuck[:20],
             "longest_still_with_job_s": round(longest_still, 1),
+            # what the simulator said of each when last seen stuck, to tell why
+            "by_motion": dict(Counter(s["motion"] for s in stuck_states)),
+            "states": stuck_states[:40],
         },
         "sim": {
             "exit_code": sim.proc.returncode,

@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--late-stop-ms",
         type=int,
         help="a robot this late on its plan goes no further than the next node until it is "
-        "planned again: its reservations have run out (default 1000; 0: off)",
+        "planned again: its reservations have run out (default 800; 0: off)",
     )
     parser.add_argument(
         "--wait-for", help="comma-separated lockstep participants to wait for before starting"

@@ -72,7 +72,7 @@ class SimSettings(ServiceSettings):
     )
     human_plans: Literal["self", "hap"] = "self"
     late_stop_ms: int = Field(
-        1000,
+        800,
         ge=0,
         description="a robot this late on its plan stops at the next node until replanned (0: off)",
     )

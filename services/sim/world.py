@@ -72,11 +72,11 @@ class SimConfig:
     region3_speed: float = 0.5  # m/s inside safety region 3
     delay_report_ms: int = 1000  # report a delay each time it grows by this much
     human_plans: str = "self"  # "self": the sim plans its workers; "hap": wait for hap
-    late_stop_ms: int = 1000
+    late_stop_ms: int = 800
     """A robot this late on its plan drives no further than the next node until it gets a new
-    plan: its reservations have run out (the planner's clearance margin, 1 s, is what a step
-    is reserved past its exit), so driving on would take places given to other robots. 0:
-    robots drive on however late they are."""
+    plan: a step is reserved only the planner's clearance margin (1 s) past its exit, so
+    later it would take places given to other robots. The margin less two cycles: the judge
+    takes a cycle's resources at once. 0: robots drive on however late they are."""
 
 
 @dataclass(slots=True)

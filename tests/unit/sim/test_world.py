@@ -228,7 +228,7 @@ def slowed_run(late_stop_ms: int) -> tuple[World, list[str]]:
 
 
 def test_a_robot_late_past_its_reservations_stops_at_the_next_node_and_waits():
-    world, resources = slowed_run(late_stop_ms=1000)
+    world, resources = slowed_run(late_stop_ms=SimConfig().late_stop_ms)
     robot = world.robots["r1"]
     assert robot.resource in {f"a{i}" for i in range(1, 9)}, "short of its goal, on a node"
     assert robot.motion == pb.MOTION_STATE_BLOCKED and robot.speed == 0.0
@@ -252,12 +252,12 @@ def test_with_late_stops_off_a_late_robot_drives_on_to_its_goal():
 
 
 def test_a_robot_late_on_a_lane_gets_off_it_at_the_node_ahead():
-    world, resources = slowed_run(late_stop_ms=1000)
+    world, resources = slowed_run(late_stop_ms=SimConfig().late_stop_ms)
     stop = world.robots["r1"].resource
     first = resources.index(stop)
     before = resources[first - 1]
     assert is_lane(before) and stop in before.split("|"), "it came off a lane onto its stop"
-    limit = 1000
+    limit = SimConfig().late_stop_ms
     plan = world.robots["r1"].plan
     assert plan is not None
     enter = {st.resource: st.enter_ms for st in plan.steps}

@@ -1,0 +1,50 @@
+"""The scale benchmark's monitor: who counts as stuck, and what it says of them."""
+
+from types import SimpleNamespace
+
+from benchmarks.scale import Monitor
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+
+
+def states(sim_ms: int, x: float, motion: int = pb.MOTION_STATE_BLOCKED) -> SimpleNamespace:
+    robot = pb.RobotState(
+        id="r1", node="n4", motion=motion, mode=pb.ROBOT_MODE_BUSY, plan_id="r1-7", delay_ms=900
+    )
+    robot.pose.x = x
+    return SimpleNamespace(message=pb.RobotStates(robots=[robot], sim_ms=sim_ms))
+
+
+def test_a_robot_holding_a_job_and_still_past_the_bound_is_stuck_with_its_last_state():
+    monitor = Monitor(stuck_s=5.0)
+    monitor.on_message(states(0, 1.0))
+    status = pb.OrderStatus(
+        order_id="o1", status=pb.ORDER_STATUS_CODE_FETCHING, robot_id="r1", sim_ms=0
+    )
+    monitor.on_message(SimpleNamespace(message=status))
+    for second in range(1, 5):
+        monitor.on_message(states(second * 1000, 1.0))
+    assert not monitor.stuck, "still for 4 s: not yet"
+    for second in range(5, 8):
+        monitor.on_message(states(second * 1000, 1.0))
+    assert monitor.stuck == {"r1"}
+    assert monitor.stuck_state["r1"] == {
+        "id": "r1",
+        "node": "n4",
+        "motion": "BLOCKED",
+        "mode": "BUSY",
+        "plan": "r1-7",
+        "delay_ms": 900,
+        "order_status": "FETCHING",
+        "still_s": 7.0,
+    }
+
+
+def test_a_robot_that_moves_is_not_stuck():
+    monitor = Monitor(stuck_s=5.0)
+    status = pb.OrderStatus(
+        order_id="o1", status=pb.ORDER_STATUS_CODE_FETCHING, robot_id="r1", sim_ms=0
+    )
+    monitor.on_message(SimpleNamespace(message=status))
+    for second in range(0, 20):
+        monitor.on_message(states(second * 1000, 1.0 + second * 0.5, pb.MOTION_STATE_MOVING))
+    assert not monitor.stuck and monitor.longest_still_s == 0.0
