@@ -395,6 +395,57 @@ def _corridor_worker(
     return hap, [i for o in outputs for i in o.instructions]
 
 
+class SilentFleet(ScriptedFleet):
+    """A fleet that does not answer the first ``silent[kind]`` requests of a kind (the
+    client's timeout), and stops the robots of ``interrupted`` in turn (the last repeated)."""
+
+    def __init__(self, silent: dict[str, int], interrupted: list[list[str]]) -> None:
+        super().__init__()
+        self.silent, self.interrupted, self.interrupts = dict(silent), interrupted, 0
+
+    def request(self, request: pb.FleetRequest) -> pb.FleetReply:
+        kind = request.WhichOneof("kind") or ""
+        if self.silent.get(kind, 0) > 0:
+            self.silent[kind] -= 1
+            raise TimeoutError(f"no reply to {kind}")
+        reply = super().request(request)
+        if kind == "interrupt":
+            self.interrupts += 1
+            stopped = self.interrupted[min(self.interrupts, len(self.interrupted)) - 1]
+            reply.ClearField("robot_ids")
+            reply.robot_ids.extend(stopped)
+        return reply
+
+    def released(self) -> list[list[str]]:
+        return [list(r.replan.robot_ids) for r in self.requests if r.HasField("replan")]
+
+
+def test_a_release_the_fleet_does_not_answer_is_sent_again():
+    """The fleet holds an interrupted robot until told to replan it: a release lost to a
+    timeout would leave it standing for good."""
+    fleet = SilentFleet({"replan": 1}, [["r1"]])
+    hap, _ = _corridor_worker(fleet, None, target="h9")
+    hap.step(400)
+    assert fleet.released() == [["r1"]], "the second release (the first got no answer)"
+    assert hap.humans["w1"].interrupted == []
+
+
+def test_robots_held_by_an_attempt_the_fleet_did_not_answer_are_released_by_the_next():
+    """The first attempt stopped r1, then the fleet did not answer (the worker stops and
+    retries); the retry stops r2: its release names both."""
+    fleet = SilentFleet({"human_windows": 1}, [["r1"], ["r2"]])
+    hap, instructions = _corridor_worker(fleet, None, target="h9")
+    assert instructions[0].kind == pb.INSTRUCTION_KIND_STOP
+    assert fleet.released() == []
+    for t in range(400, 5_000, 100):
+        instructions += hap.step(t).instructions
+        if fleet.released():
+            break
+    assert fleet.interrupts == 2
+    assert fleet.released() == [["r1", "r2"]]
+    assert instructions[-1].kind == pb.INSTRUCTION_KIND_FOLLOW
+
+
 def test_a_worker_with_no_walking_path_is_told_to_wait_and_retried_later():
     fleet = ScriptedFleet()
     hap, instructions = _corridor_worker(fleet, None, target="b3")  # not a walkable node
