@@ -126,6 +126,7 @@ class FleetConfig:
     delay_replan_ms: int = 600  # under the planner's 1 s margin: later, others' plans are hit
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
+    held_warn_ms: int = 60_000  # a robot held for a worker this long is logged, once
     plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
     # lockstep runs must not depend on the machine's speed); a robot that gets no plan within
     # it fails and is retried, instead of a failing search exploring for seconds
@@ -168,6 +169,9 @@ class RobotView:
     safety_stopped: bool = False
     replan_at_ms: int | None = None  # no plan found while it drove on: try again then
     held: bool = False  # interrupted by a human action: stays until told to replan
+    held_since_ms: int = 0  # ... since then ...
+    held_for: str = ""  # ... for this (the interruption's reason)
+    held_warned: bool = False
     evading: bool = False  # driving to a node out of a human's way
     seen: bool = False
     published: Plan | None = None  # the plan last published for it (None after a stop) ...
@@ -429,7 +433,10 @@ class FleetManager:
             else (robot_ids)
         )
         for robot_id in chosen:
-            self.robots[robot_id].held = True
+            view = self.robots[robot_id]
+            if not view.held:
+                view.held, view.held_since_ms, view.held_for = True, self.now_ms, reason
+                view.held_warned = False
         for robot_id in chosen:
             view = self.robots[robot_id]
             self._stand_firm(view, pb.REPLAN_CAUSE_HUMAN_PLAN)
@@ -693,7 +700,18 @@ class FleetManager:
     def _progress(self, view: RobotView) -> None:
         """Move a robot's job or state on when its current plan is done, late, or lost."""
         job = self.jobs.get(view.job)
-        if view.mode == "decommissioned" or view.held:
+        if view.held:
+            held_ms = self.now_ms - view.held_since_ms
+            if held_ms >= self.config.held_warn_ms and not view.held_warned:
+                # Only the human-aware planner releases it: a robot held this long is one it
+                # forgot, or a worker's planning that keeps failing. Said once per hold.
+                view.held_warned = True
+                log.warning(
+                    "robot held for a worker for long",
+                    extra={"robot": view.id, "held_s": held_ms // 1000, "for": view.held_for},
+                )
+            return
+        if view.mode == "decommissioned":
             return
         if view.mode in ("failed", "interrupted"):
             if view.mode == "failed" and self.now_ms < view.retry_at_ms:

@@ -108,6 +108,8 @@ class FleetLoop:
         return {
             "robots": len(manager.robots),
             "busy_robots": sum(1 for v in manager.robots.values() if v.job),
+            "held_robots": sum(1 for v in manager.robots.values() if v.held),
+            "failed_robots": sum(1 for v in manager.robots.values() if v.mode == "failed"),
             "open_orders": len(self._open_orders.statuses),
             "queued_orders": len(manager.queue),
             "jobs_kept": len(manager.jobs),

@@ -68,6 +68,25 @@ def test_interrupt_holds_robots_until_told_to_replan():
     assert world.robots["r1"].node in ("a0", "a1")
 
 
+def test_a_robot_held_for_long_is_logged_once_and_counted(caplog):
+    """Only the human-aware planner releases a held robot: one it forgot would stand for
+    good, so a hold past ``held_warn_ms`` is said (once) with what it was held for."""
+    _layout, world, fleet = setup({"r1": "a3"})
+    cycle(world, fleet, 2)
+    request(fleet, world, interrupt=pb.InterruptRobots(robot_ids=["r1"], reason="plan for w1"))
+    request(fleet, world, interrupt=pb.InterruptRobots(robot_ids=["r1"], reason="plan for w2"))
+    held_ms = fleet.config.held_warn_ms
+    cycle(world, fleet, held_ms // 100 - 5)
+    assert "held for a worker" not in caplog.text
+    cycle(world, fleet, 20)
+    warnings = [r for r in caplog.records if r.getMessage() == "robot held for a worker for long"]
+    assert len(warnings) == 1
+    assert warnings[0].robot == "r1" and warnings[0].held_s == held_ms // 1000
+    assert warnings[0].__dict__["for"] == "plan for w1", "held since the first interruption"
+    request(fleet, world, replan=pb.ReplanRobots(all_held=True))
+    assert not fleet.robots["r1"].held
+
+
 def test_a_human_window_makes_a_robot_yield():
     _layout, world, fleet = setup({"r1": "a8"})
     cycle(world, fleet, 2)
