@@ -273,6 +273,7 @@ class Monitor:
                         "mode": pb.RobotMode.Name(robot.mode).removeprefix("ROBOT_MODE_"),
                         "plan": robot.plan_id,
                         "delay_ms": int(robot.delay_ms),
+                        "carried_rack": robot.carried_rack,
                         "order_status": pb.OrderStatusCode.Name(
                             self.status.get(self.holder[robot.id], 0)
                         ).removeprefix("ORDER_STATUS_CODE_"),
@@ -580,6 +581,8 @@ def _figures(
                 "deferred_robots",
                 "withdrawn_plans",
                 "plans_kept_ahead",
+                "held_robots",
+                "failed_robots",
             )
         },
         "peak_memory_mb": peak,

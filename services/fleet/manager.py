@@ -127,6 +127,7 @@ class FleetConfig:
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
     held_warn_ms: int = 60_000  # a robot held for a worker this long is logged, once
+    failing_warn_ms: int = 60_000  # a robot no plan was found for this long is logged, once
     plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
     # lockstep runs must not depend on the machine's speed); a robot that gets no plan within
     # it fails and is retried, instead of a failing search exploring for seconds
@@ -172,6 +173,9 @@ class RobotView:
     held_since_ms: int = 0  # ... since then ...
     held_for: str = ""  # ... for this (the interruption's reason)
     held_warned: bool = False
+    failing_since_ms: int | None = None  # no plan found for it since then (None: it has one)
+    failures: int = 0  # ... in that many attempts
+    failing_warned: bool = False
     evading: bool = False  # driving to a node out of a human's way
     seen: bool = False
     published: Plan | None = None  # the plan last published for it (None after a stop) ...
@@ -1013,6 +1017,7 @@ class FleetManager:
         self.plans_kept_ahead += bool(plan.request.prefix)
         view.plan_sent_ms = self.now_ms
         view.reserved = plan
+        view.failing_since_ms, view.failures, view.failing_warned = None, 0, False
         view.replan_at_ms = None
         view.goal = plan.request.goal
         view.goal_action = plan.request.goal_action
@@ -1032,6 +1037,22 @@ class FleetManager:
 
     def _failed(self, view: RobotView, reason: str) -> None:
         log.info("no plan", extra={"robot": view.id, "reason": reason})
+        if view.failing_since_ms is None:
+            view.failing_since_ms = self.now_ms
+        view.failures += 1
+        failing_ms = self.now_ms - view.failing_since_ms
+        if failing_ms >= self.config.failing_warn_ms and not view.failing_warned:
+            view.failing_warned = True  # said once, until it gets a plan
+            log.warning(
+                "no plan for a robot for long",
+                extra={
+                    "robot": view.id,
+                    "failing_s": failing_ms // 1000,
+                    "attempts": view.failures,
+                    "resource": view.resource,
+                    "reason": reason,
+                },
+            )
         if (
             view.plan_id
             and view.plan_id == view.sim_plan_id

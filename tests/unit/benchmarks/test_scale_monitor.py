@@ -8,7 +8,13 @@ from services.common.pb.aisle.v1 import aisle_pb2 as pb
 
 def states(sim_ms: int, x: float, motion: int = pb.MOTION_STATE_BLOCKED) -> SimpleNamespace:
     robot = pb.RobotState(
-        id="r1", node="n4", motion=motion, mode=pb.ROBOT_MODE_BUSY, plan_id="r1-7", delay_ms=900
+        id="r1",
+        node="n4",
+        motion=motion,
+        mode=pb.ROBOT_MODE_BUSY,
+        plan_id="r1-7",
+        delay_ms=900,
+        carried_rack="R12",
     )
     robot.pose.x = x
     return SimpleNamespace(message=pb.RobotStates(robots=[robot], sim_ms=sim_ms))
@@ -34,6 +40,7 @@ def test_a_robot_holding_a_job_and_still_past_the_bound_is_stuck_with_its_last_s
         "mode": "BUSY",
         "plan": "r1-7",
         "delay_ms": 900,
+        "carried_rack": "R12",
         "order_status": "FETCHING",
         "still_s": 7.0,
     }

@@ -5,6 +5,7 @@ from __future__ import annotations
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import lane_id
 from services.fleet.manager import FleetManager
+from services.fleet.planner import NoPlan
 from services.sim.world import World
 from tests.unit.sim.corridor import corridor, scenario
 
@@ -85,6 +86,40 @@ def test_a_robot_held_for_long_is_logged_once_and_counted(caplog):
     assert warnings[0].__dict__["for"] == "plan for w1", "held since the first interruption"
     request(fleet, world, replan=pb.ReplanRobots(all_held=True))
     assert not fleet.robots["r1"].held
+
+
+def test_a_robot_without_a_plan_for_long_is_logged_once_per_episode(caplog, monkeypatch):
+    """A robot the planner finds no way for is retried every ``retry_ms``; past
+    ``failing_warn_ms`` that is said once, with the attempts and the last reason, and again
+    only after it had a plan in between."""
+    _layout, world, fleet = setup({"r1": "a3"})  # not at a charger: it is planned home
+    submit = fleet.table.submit
+
+    def boxed_in(request, **kwargs):
+        raise NoPlan(request.owner, "boxed in")
+
+    def warnings():
+        return [r for r in caplog.records if r.getMessage() == "no plan for a robot for long"]
+
+    monkeypatch.setattr(fleet.table, "submit", boxed_in)
+    bound_ms, retry_ms = fleet.config.failing_warn_ms, fleet.config.retry_ms
+    cycle(world, fleet, (bound_ms - retry_ms) // 100)
+    assert warnings() == [] and fleet.robots["r1"].mode == "failed"
+    cycle(world, fleet, 2 * retry_ms // 100)
+    assert len(warnings()) == 1
+    said = warnings()[0]
+    assert said.robot == "r1" and said.reason == "boxed in" and said.resource == "a3"
+    assert said.failing_s == bound_ms // 1000 and said.attempts == bound_ms // retry_ms + 1
+    cycle(world, fleet, 2 * retry_ms // 100)
+    assert len(warnings()) == 1, "once per episode"
+    monkeypatch.setattr(fleet.table, "submit", submit)
+    cycle(world, fleet, retry_ms // 100 + 1)
+    assert fleet.robots["r1"].failing_since_ms is None, "planned again"
+    monkeypatch.setattr(fleet.table, "submit", boxed_in)
+    request(fleet, world, interrupt=pb.InterruptRobots(robot_ids=["r1"], reason="plan for w1"))
+    request(fleet, world, replan=pb.ReplanRobots(robot_ids=["r1"]))
+    cycle(world, fleet, (bound_ms + retry_ms) // 100)
+    assert len(warnings()) == 2, "a new episode"
 
 
 def test_a_human_window_makes_a_robot_yield():
