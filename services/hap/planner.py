@@ -487,8 +487,6 @@ class HumanAwarePlanner:
 
     def _progress(self, track: HumanTrack) -> None:
         config = self.config
-        if track.interrupted and track.phase in ("following", "waiting"):
-            self._release_robots(track)  # done with them, but the fleet did not answer
         if track.phase == "stopping":
             stopped = all(
                 self.robots.get(r) is None or self.robots[r].speed == 0.0 for r in track.interrupted
@@ -581,8 +579,8 @@ class HumanAwarePlanner:
         if reply is None:
             self._cannot_plan(track, cause)
             return
-        # Robots still held from an attempt that did not get to release them (the fleet did
-        # not answer) stay on the list: the fleet holds a robot until told to replan it.
+        # Robots still held by an attempt that never got to release them (the fleet did not
+        # answer a later request) stay on the list: the fleet holds a robot until told.
         track.interrupted = list(dict.fromkeys([*track.interrupted, *reply.robot_ids]))
         track.pending_cause = cause
         track.pending_path = list(path) if path else []
@@ -870,14 +868,13 @@ class HumanAwarePlanner:
         )
 
     def _release_robots(self, track: HumanTrack) -> None:
-        """Tell the fleet to replan the robots interrupted for this worker. When the fleet
-        does not answer they stay on the list, and the release is sent again next cycle
-        (:meth:`_progress`): a robot the fleet holds is never planned otherwise."""
-        if not track.interrupted:
-            return
-        request = pb.ReplanRobots(robot_ids=track.interrupted, cause=pb.REPLAN_CAUSE_HUMAN_PLAN)
-        if self._call(pb.FleetRequest(replan=request)) is not None:
-            track.interrupted = []
+        """Tell the fleet to replan the robots interrupted for this worker. A request that
+        times out is not sent again: the fleet is slow, not gone (it answers requests in
+        order), and a second release would plan every robot twice, adding to its load."""
+        if track.interrupted:
+            request = pb.ReplanRobots(robot_ids=track.interrupted, cause=pb.REPLAN_CAUSE_HUMAN_PLAN)
+            self._call(pb.FleetRequest(replan=request))
+        track.interrupted = []
 
     def _robots_near(self, track: HumanTrack, path: Sequence[str] | None) -> list[str]:
         points = [(track.x, track.y)]

@@ -420,16 +420,6 @@ class SilentFleet(ScriptedFleet):
         return [list(r.replan.robot_ids) for r in self.requests if r.HasField("replan")]
 
 
-def test_a_release_the_fleet_does_not_answer_is_sent_again():
-    """The fleet holds an interrupted robot until told to replan it: a release lost to a
-    timeout would leave it standing for good."""
-    fleet = SilentFleet({"replan": 1}, [["r1"]])
-    hap, _ = _corridor_worker(fleet, None, target="h9")
-    hap.step(400)
-    assert fleet.released() == [["r1"]], "the second release (the first got no answer)"
-    assert hap.humans["w1"].interrupted == []
-
-
 def test_robots_held_by_an_attempt_the_fleet_did_not_answer_are_released_by_the_next():
     """The first attempt stopped r1, then the fleet did not answer (the worker stops and
     retries); the retry stops r2: its release names both."""
