@@ -34,6 +34,10 @@ MAX_REQUEST_LEAD_MS = 60_000
 """A request stamped further ahead of this manager's sim time is answered at once (a forged
 or stale stamp must not hold it, or every request queued behind it, for ever)."""
 
+SLOW_S = 1.0
+"""A cycle or request that takes longer (wall time) is logged: the simulator drives on
+meanwhile, and the requester may time out."""
+
 
 class FleetSettings(ServiceSettings):
     """Settings of the fleet manager (env prefix ``AISLE_``)."""
@@ -170,7 +174,17 @@ class FleetLoop:
                 elif isinstance(message, pb.RobotCommand):
                     self._command(message)
             manager.observe(states, events)
+            started, plans = time.perf_counter(), manager.plans_made
             self._publish(manager.step(int(tick.sim_ms), None if tick.lockstep else real_time))
+            if (took := time.perf_counter() - started) > SLOW_S:
+                ctx.log.warning(
+                    "slow cycle",
+                    extra={
+                        "sim_ms": tick.sim_ms,
+                        "s": round(took, 2),
+                        "plans": manager.plans_made - plans,
+                    },
+                )
             self.participant.ack(tick)
         return 0
 
@@ -205,6 +219,7 @@ class FleetLoop:
             if now < stamped <= now + MAX_REQUEST_LEAD_MS:
                 return  # its tick comes first; the ones behind it wait with it (order)
             query, request = self._waiting.popleft()
+            started, plans = time.perf_counter(), self.manager.plans_made
             try:
                 reply = self.manager.handle(request)  # type: ignore[arg-type]
             except Exception as exc:  # a bug: answer it, keep the trace, keep running
@@ -217,6 +232,16 @@ class FleetLoop:
                 )
             self._publish(self.manager.flush())  # before the reply: see FleetManager.flush
             bus.reply(query, reply)
+            if (took := time.perf_counter() - started) > SLOW_S:
+                self.ctx.log.warning(
+                    "slow request",
+                    extra={
+                        "kind": request.WhichOneof("kind"),  # type: ignore[attr-defined]
+                        "s": round(took, 2),
+                        "plans": self.manager.plans_made - plans,
+                        "robots": len(reply.robot_ids) + len(reply.failed),
+                    },
+                )
             if not reply.ok:
                 self.ctx.log.info(
                     "request failed",
