@@ -135,6 +135,7 @@ class FleetConfig:
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
     held_warn_ms: int = 60_000  # a robot held for a worker this long is logged, once
     failing_warn_ms: int = 60_000  # a robot no plan was found for this long is logged, once
+    planless_ms: int = 10_000  # a robot with work standing this long without a plan is planned
     plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
     # lockstep runs must not depend on the machine's speed); a robot that gets no plan within
     # it fails and is retried, instead of a failing search exploring for seconds
@@ -181,6 +182,7 @@ class RobotView:
     held_for: str = ""  # ... for this (the interruption's reason)
     held_warned: bool = False
     release_cause: int | None = None  # released by a replan request: plan it (real time)
+    planless_since_ms: int | None = None  # busy or free, yet without a plan, since then
     failing_since_ms: int | None = None  # no plan found for it since then (None: it has one)
     failures: int = 0  # ... in that many attempts
     failing_warned: bool = False
@@ -797,9 +799,41 @@ class FleetManager:
             view.safety_stopped = False
             self._plan_current(view, job, pb.REPLAN_CAUSE_SAFETY_REGION, "safety stop released")
             return
+        if self._abandoned(view, job):
+            return
         if self._late(view):
             self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
             self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail=f"{view.delay_ms} ms late")
+
+    def _abandoned(self, view: RobotView, job: Job | None) -> bool:
+        """The watchdog: a robot with work (``busy``, or ``free`` going home) that has stood
+        without a plan for ``planless_ms``, with nothing in its state to get it one (not held,
+        failed, interrupted, evading or in a safety stop, all of which lead to a plan), is
+        logged and planned (``RESTART``); True then. A robot was found left like this at 800
+        robots (stopped for minutes, nothing planned for it); the warning says how it stood."""
+        if view.plan_id or view.mode not in ("busy", "free") or view.evading:
+            view.planless_since_ms = None
+            return False
+        if view.planless_since_ms is None:
+            view.planless_since_ms = self.now_ms
+        standing_ms = self.now_ms - view.planless_since_ms
+        if standing_ms < self.config.planless_ms:
+            return False
+        log.warning(
+            "robot standing without a plan",
+            extra={
+                "robot": view.id,
+                "standing_s": standing_ms // 1000,
+                "mode": view.mode,
+                "resource": view.resource,
+                "motion": pb.MotionState.Name(view.motion),
+                "phase": job.phase.name if job is not None else "",
+                "sim_plan": view.sim_plan_id,
+            },
+        )
+        view.planless_since_ms = None  # said once per planless_ms while it gets no plan
+        self._plan_current(view, job, pb.REPLAN_CAUSE_RESTART, "standing without a plan")
+        return True
 
     def _late(self, view: RobotView) -> bool:
         """Whether the robot is so late on its plan that it must be replanned now (at most

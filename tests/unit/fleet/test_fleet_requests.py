@@ -157,6 +157,26 @@ def test_in_real_time_released_robots_are_planned_in_the_cycles_not_in_the_reque
     assert real_time_cycle().plans == [], "planned once"
 
 
+def test_a_robot_left_without_a_plan_is_said_and_planned_by_the_watchdog(caplog):
+    """Standing firm (as when a robot's goal hold cannot be extended) stops a robot and
+    leaves it to its caller to plan; one left so would stand for good. After
+    ``planless_ms`` the watchdog says how it stood and plans it."""
+    _layout, world, fleet = setup({"r1": "a6"})
+    cycle(world, fleet, 3)
+    view = fleet.robots["r1"]
+    assert view.mode == "free" and view.plan_id, "driving home"
+    fleet._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
+    cycle(world, fleet, fleet.config.planless_ms // 100 - 2)
+    assert not view.plan_id and "standing without a plan" not in caplog.text
+    outs = cycle(world, fleet, 5)
+    said = [r for r in caplog.records if r.getMessage() == "robot standing without a plan"]
+    assert len(said) == 1 and said[0].robot == "r1" and said[0].mode == "free"
+    replans = [e.replan for o in outs for e in o.events if e.HasField("replan")]
+    assert [(r.robot_id, r.cause) for r in replans] == [("r1", pb.REPLAN_CAUSE_RESTART)]
+    cycle(world, fleet, 100)
+    assert world.robots["r1"].node in ("a0", "a1")
+
+
 def test_a_human_window_makes_a_robot_yield():
     _layout, world, fleet = setup({"r1": "a8"})
     cycle(world, fleet, 2)
