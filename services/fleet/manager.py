@@ -55,13 +55,12 @@ Choices where the notes leave room:
     after it was sent. States published before the plan reached the simulator still
     name the old one; at 800 robots, taking those for a lost plan made a third of all
     replans. A plan the simulator rejects is reported at once (``plan_rejected``).
-  - *Released robots are planned in the cycles*: a ``replan`` request releases the held
-    robots it names and answers at once (``robot_ids``: released); each is planned when
-    the cycle reaches it, within the budget, with the request's cause. A worker's
-    interruption held up to 200 robots at 800 (those near the worker's path); planning them
-    inside the request took the fleet 2-6 s, in which it published nothing, the simulator
-    drove on, and the human-aware planner's next requests timed out. In lockstep the
-    request still plans them before it answers (``failed``: those with no plan).
+  - *Released robots are planned inside the request*, even in real time: a worker's
+    interruption holds up to 200 robots at 800 (those near the worker's path), and planning
+    them takes the fleet seconds, in which it publishes nothing (logged as a ``slow
+    request``). Planned instead in the cycles, within the budget, the robots waited, and
+    were interrupted again before their turn: 286 robots held at the end of a 300 s run,
+    36 robots stuck for over two minutes.
 * **Goals are held, not forever**: a plan holds its goal for ``goal_hold_ms``; a robot that
   is still standing there when fewer than ``hold_refresh_ms`` remain gets its hold extended.
   Idle robots at chargers keep a rolling reservation of their charger.
@@ -181,7 +180,6 @@ class RobotView:
     held_since_ms: int = 0  # ... since then ...
     held_for: str = ""  # ... for this (the interruption's reason)
     held_warned: bool = False
-    release_cause: int | None = None  # released by a replan request: plan it (real time)
     planless_since_ms: int | None = None  # busy or free, yet without a plan, since then
     failing_since_ms: int | None = None  # no plan found for it since then (None: it has one)
     failures: int = 0  # ... in that many attempts
@@ -244,7 +242,6 @@ class FleetManager:
         self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ack_ms = 0  # this cycle's RealTime.plan_ack_ms (0 in lockstep)
         self._commit_ms = 0  # this cycle's RealTime.commit_ms (0 in lockstep)
-        self._plan_releases_in_cycles = False  # a real-time cycle ran last: see replan_robots
         self._next_robot = 0  # where the next cycle starts (a budgeted cycle's round-robin)
         self.deferred_robots = 0  # robots a budgeted cycle did not reach, summed over cycles
         self.short_cycles = 0  # cycles cut short by their budget
@@ -482,18 +479,13 @@ class FleetManager:
     def replan_robots(
         self, robot_ids: list[str], all_held: bool, cause: int
     ) -> tuple[list[str], list[str]]:
-        """Release held robots and plan their current phases; returns (planned, failed).
-        In real time they are planned in the next cycles, within the budget (see "Real time"
-        in the module docs): all of them are returned as planned."""
+        """Release held robots and plan their current phases; returns (planned, failed)."""
         chosen = [v.id for v in self._robots() if v.held] if all_held else robot_ids
         planned, failed = [], []
         for robot_id in chosen:
             view = self.robots[robot_id]
             view.held = False
-            if self._plan_releases_in_cycles:
-                view.release_cause = cause
-                planned.append(robot_id)
-            elif self._plan_current(view, self.jobs.get(view.job), cause):
+            if self._plan_current(view, self.jobs.get(view.job), cause):
                 planned.append(robot_id)
             else:
                 failed.append(robot_id)
@@ -610,7 +602,6 @@ class FleetManager:
         self.now_ms = now_ms
         self._plan_ack_ms = real_time.plan_ack_ms if real_time is not None else 0
         self._commit_ms = real_time.commit_ms if real_time is not None else 0
-        self._plan_releases_in_cycles = real_time is not None
         budget_s = real_time.budget_s if real_time is not None else None
         deadline = None if budget_s is None else time.perf_counter() + budget_s
         if now_ms - self._pruned_ms >= PRUNE_EVERY_MS or now_ms < self._pruned_ms:
@@ -733,10 +724,6 @@ class FleetManager:
                 )
             return
         if view.mode == "decommissioned":
-            return
-        if view.release_cause is not None:
-            cause, view.release_cause = view.release_cause, None
-            self._plan_current(view, job, cause)
             return
         if view.mode in ("failed", "interrupted"):
             if view.mode == "failed" and self.now_ms < view.retry_at_ms:

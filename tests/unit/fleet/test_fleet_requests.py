@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import lane_id
-from services.fleet.manager import FleetManager, RealTime
+from services.fleet.manager import FleetManager
 from services.fleet.planner import NoPlan
 from services.sim.world import World
 from tests.unit.sim.corridor import corridor, scenario
@@ -120,41 +120,6 @@ def test_a_robot_without_a_plan_for_long_is_logged_once_per_episode(caplog, monk
     request(fleet, world, replan=pb.ReplanRobots(robot_ids=["r1"]))
     cycle(world, fleet, (bound_ms + retry_ms) // 100)
     assert len(warnings()) == 2, "a new episode"
-
-
-def test_in_real_time_released_robots_are_planned_in_the_cycles_not_in_the_request():
-    """A worker's release named up to 200 robots at 800; planned inside the request, the fleet
-    published nothing for seconds. In real time the request only releases them; each cycle
-    plans them, with the request's cause. Lockstep plans them in the request (above)."""
-    _layout, world, fleet = setup({"r1": "a3", "r2": "a7"})
-    real_time = RealTime(budget_s=None)
-
-    def real_time_cycle():
-        fleet.observe(world.robot_states(), [])
-        out = fleet.step(world.t_ms, real_time)
-        for command in out.commands:
-            world.apply_command(command)
-        for plan in out.plans:
-            assert world.apply_plan(plan), plan
-        world.step()
-        return out
-
-    for _ in range(5):
-        real_time_cycle()
-    request(fleet, world, interrupt=pb.InterruptRobots(all=True, reason="plan for w1"))
-    for _ in range(3):
-        real_time_cycle()
-    assert world.robots["r1"].plan_id == "" and world.robots["r2"].plan_id == ""
-    replan = pb.ReplanRobots(robot_ids=["r1", "r2"], cause=pb.REPLAN_CAUSE_HUMAN_PLAN)
-    reply = request(fleet, world, replan=replan)
-    assert reply.ok and list(reply.robot_ids) == ["r1", "r2"] and not reply.failed
-    assert fleet.flush().plans == [], "nothing planned inside the request"
-    assert not fleet.robots["r1"].held and not fleet.robots["r2"].held
-    out = real_time_cycle()
-    assert sorted(p.robot_id for p in out.plans) == ["r1", "r2"]
-    causes = {e.replan.robot_id: e.replan.cause for e in out.events if e.HasField("replan")}
-    assert causes == {"r1": pb.REPLAN_CAUSE_HUMAN_PLAN, "r2": pb.REPLAN_CAUSE_HUMAN_PLAN}
-    assert real_time_cycle().plans == [], "planned once"
 
 
 def test_a_robot_left_without_a_plan_is_said_and_planned_by_the_watchdog(caplog):
