@@ -11,7 +11,7 @@ from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import is_lane
 from services.fleet import manager as manager_module
-from services.fleet.manager import FleetManager, RealTime
+from services.fleet.manager import FleetManager, Outbox, RealTime
 from services.fleet.planner import NoPlan
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
 from services.sim.world import World
@@ -433,6 +433,25 @@ def test_the_world_snapshot_racks_follow_lifts_and_set_downs(layout):
     assert seen_carried >= 3 and run.world.counters.robot_deliveries == 3
 
 
+def _apply_late(
+    run: Run, out: Outbox, in_flight: list[tuple[int, pb.TimedPlan]], delay_steps: int
+) -> tuple[list[tuple[int, pb.TimedPlan]], int]:
+    """One cycle's output reaching the simulator: the commands now, the plans ``delay_steps``
+    cycles later (with those due now), then a world step. Returns the plans still on their
+    way and how many the simulator rejected."""
+    world = run.world
+    for command in out.commands:
+        world.apply_command(command)
+    in_flight = in_flight + [(world.tick + delay_steps, plan) for plan in out.plans]
+    rejected = sum(not world.apply_plan(plan) for due, plan in in_flight if due <= world.tick)
+    still = [(due, plan) for due, plan in in_flight if due > world.tick]
+    step = world.step()
+    run.events = step.events
+    for order in step.orders:
+        run.fleet.add_order(order)
+    return still, rejected
+
+
 def _restarts_with_plans_delayed(layout, real_time: RealTime | None, delay_steps: int) -> int:
     """Plans reach the simulator ``delay_steps`` cycles after they are made (a busy bus and
     a fleet running late); returns how many replans took a robot to have lost its plan."""
@@ -447,16 +466,7 @@ def _restarts_with_plans_delayed(layout, real_time: RealTime | None, delay_steps
         restarts += sum(
             e.replan.cause == pb.REPLAN_CAUSE_RESTART for e in out.events if e.HasField("replan")
         )
-        for command in out.commands:
-            world.apply_command(command)
-        in_flight += [(world.tick + delay_steps, plan) for plan in out.plans]
-        for plan in [p for due, p in in_flight if due <= world.tick]:
-            world.apply_plan(plan)
-        in_flight = [(due, p) for due, p in in_flight if due > world.tick]
-        step = world.step()
-        run.events = step.events
-        for order in step.orders:
-            fleet.add_order(order)
+        in_flight, _rejected = _apply_late(run, out, in_flight, delay_steps)
     assert world.counters.collisions == 0
     return restarts
 
@@ -498,16 +508,8 @@ def _human_replans_with_plans_delayed(layout, commit_ms: int, delay_steps: int) 
                     )
                     fleet.set_human_windows(f"h-{view.id}", [window])
         out = fleet.step(world.t_ms, real_time)
-        for command in out.commands:
-            world.apply_command(command)
-        in_flight += [(world.tick + delay_steps, plan) for plan in out.plans]
-        for plan in [p for due, p in in_flight if due <= world.tick]:
-            run.rejected += not world.apply_plan(plan)
-        in_flight = [(due, p) for due, p in in_flight if due > world.tick]
-        step = world.step()
-        run.events = step.events
-        for order in step.orders:
-            fleet.add_order(order)
+        in_flight, rejected = _apply_late(run, out, in_flight, delay_steps)
+        run.rejected += rejected
     assert world.counters.collisions == 0
     return run
 
