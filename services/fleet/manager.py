@@ -60,7 +60,7 @@ Choices where the notes leave room:
     them takes the fleet seconds, in which it publishes nothing (logged as a ``slow
     request``). Planned instead in the cycles, within the budget, the robots waited, and
     were interrupted again before their turn: 286 robots held at the end of a 300 s run,
-    36 robots stuck for over two minutes.
+    48 and 36 robots stuck for over two minutes in two runs.
 * **Goals are held, not forever**: a plan holds its goal for ``goal_hold_ms``; a robot that
   is still standing there when fewer than ``hold_refresh_ms`` remain gets its hold extended.
   Idle robots at chargers keep a rolling reservation of their charger.
@@ -796,8 +796,10 @@ class FleetManager:
         """The watchdog: a robot with work (``busy``, or ``free`` going home) that has stood
         without a plan for ``planless_ms``, with nothing in its state to get it one (not held,
         failed, interrupted, evading or in a safety stop, all of which lead to a plan), is
-        logged and planned (``RESTART``); True then. A robot was found left like this at 800
-        robots (stopped for minutes, nothing planned for it); the warning says how it stood."""
+        logged and planned (``RESTART``); True then. Standing firm leaves planning the robot
+        to its caller, and one caller (a goal hold that cannot be extended, see
+        :meth:`_keep_reserved`) plans only the others; robots found stopped for minutes at
+        800 robots raised the question of others. The warning says how the robot stood."""
         if view.plan_id or view.mode not in ("busy", "free") or view.evading:
             view.planless_since_ms = None
             return False
