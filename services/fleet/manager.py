@@ -101,9 +101,12 @@ LATENCIES_KEPT = 10_000  # plan latencies kept for inspection (memory stays boun
 FINISHED_KEPT = 20_000  # finished orders remembered (their last status only), the oldest
 # forgotten first: enough to answer a re-sent order with its status rather than run it again
 PRUNE_KEEP_MS = 10_000  # reservations that ended this long ago are forgotten ...
-PRUNE_EVERY_MS = 5_000  # ... this often: pruning walks every timeline, and an interval that
-# ended in the past cannot conflict with a plan starting now, so doing it each 100 ms cycle
-# only cost time (a third of the fleet's CPU in an experiment run)
+PRUNE_EVERY_MS = 15_000  # ... this often. An interval that ended cannot conflict with a plan
+# starting now, so pruning only saves memory and the time of reading long timelines. Each
+# prune visits every timeline written by something that has ended since the last one, and a
+# timeline near a busy aisle is written by many plans: every 5 s, each was visited up to three
+# times as often, and pruning was a tenth of the fleet's CPU at 800 robots (same plans either
+# way: benchmarks/fleet_cpu.py's digest)
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
 _PHYSICAL = (Kind.PHYSICAL,)
 
