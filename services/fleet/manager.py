@@ -188,7 +188,6 @@ class RobotView:
     failures: int = 0  # ... in that many attempts
     failing_warned: bool = False
     evading: bool = False  # driving to a node out of a human's way
-    seen: bool = False
     published: Plan | None = None  # the plan last published for it (None after a stop) ...
     published_id: str = ""  # ... its id ...
     published_ms: int = 0  # ... and the sim time of the cycle that published it
@@ -222,6 +221,7 @@ class FleetManager:
         self.table = ReservationTable(self.graph, planner, model=self.model)
         self.model.prepare((*planner.route_speeds, None))  # None: stop-and-go (timed_route)
         self.robots: dict[str, RobotView] = {}
+        self._in_order: list[RobotView] = []
         self.jobs: dict[str, Job] = {}  # every order known: the active and the finished kept
         self._active: dict[str, Job] = {}  # open, or finished but still held by a robot
         self._finished: deque[str] = deque()  # retired orders, oldest first
@@ -317,7 +317,6 @@ class FleetManager:
                 self.rack_node[state.carried_rack] = ""
                 self._rack_nodes = None
             view.carried_rack = state.carried_rack
-            view.seen = True
         for event in events:
             kind = event.WhichOneof("kind")
             if kind == "rack_delivered":
@@ -710,7 +709,11 @@ class FleetManager:
         )
 
     def _robots(self) -> list[RobotView]:
-        return [self.robots[r] for r in sorted(self.robots) if self.robots[r].seen]
+        """Every robot, in id order (built again only when a robot was added: a cycle asks
+        three times, and sorting 800 ids each time was 2 % of the fleet's CPU)."""
+        if len(self._in_order) != len(self.robots):
+            self._in_order = [self.robots[r] for r in sorted(self.robots)]
+        return list(self._in_order)
 
     def _progress(self, view: RobotView) -> None:
         """Move a robot's job or state on when its current plan is done, late, or lost."""
