@@ -20,7 +20,9 @@ each) late, as a slow real-time fleet's plans reach the robots, and reports the 
 simulator rejects because the robot had moved on, and the plans made in all; the fleet then
 runs with the real-time allowances (no cycle budget), ``--commit-ms`` (default
 ``RealTime.commit_ms``) the time ahead a robot's current plan is kept when it is planned
-again (0: planned from where it was seen, as before that allowance). **Baseline in
+again (0: planned from where it was seen, as before that allowance). ``job_legs_s``: how
+long the jobs took, leg by leg (:func:`benchmarks.scale.job_legs`); a run of 1,500 s at 100
+robots measures the job cycle that :data:`benchmarks.scale.JOB_CYCLE_S` assumes. **Baseline in
 the same run**: the same at ``baseline_robots`` robots (default 50).
 
 Run: ``python -m benchmarks fleet_cpu`` (800 robots, 150 s: about two minutes), or
@@ -40,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.common import calibrate, parse_dataclass_options, write_result
-from benchmarks.scale import JOB_CYCLE_S, build_layout, scale_scenario
+from benchmarks.scale import JOB_CYCLE_S, build_layout, job_legs, scale_scenario
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet.manager import FleetManager, RealTime
 from services.sim.world import World
@@ -87,6 +89,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     rejected = 0
     window_end_ms = int(WINDOW_S * 1000)
     window_plans = 0
+    reached: dict[tuple[str, int], int] = {}
     end_ms = int(options.duration * 1000)
     while world.t_ms < end_ms:
         started = time.process_time()
@@ -95,6 +98,8 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         spent = time.process_time() - started
         cpu += spent
         window_cpu += spent
+        for status in out.statuses:
+            reached.setdefault((status.order_id, int(status.status)), int(status.sim_ms))
         in_flight.append(out)
         arrived = in_flight.pop(0) if len(in_flight) > options.plan_delay_steps else None
         if arrived is not None:
@@ -139,6 +144,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         "plans_kept_ahead": fleet.plans_kept_ahead,
         "orders_queued_at_end": len(fleet.queue),
         "collisions": int(world.counters.collisions),
+        "job_legs_s": job_legs(reached),
         "windows": windows,
         "plans_digest": digest.hexdigest()[:16],
     }

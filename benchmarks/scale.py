@@ -201,6 +201,8 @@ class Monitor:
     longest_still_s: float = 0.0  # the longest a robot holding a job stood still
     stuck: set[str] = field(default_factory=set)  # robots that stood still over stuck_s
     stuck_state: dict[str, dict[str, Any]] = field(default_factory=dict)  # as last seen stuck
+    reached_ms: dict[tuple[str, int], int] = field(default_factory=dict)  # (order, status) ->
+    # sim ms it was first reported: the legs of each job (:meth:`job_legs`)
     _states_ms: int = -(10**9)
 
     def on_message(self, received: Any) -> None:
@@ -212,6 +214,9 @@ class Monitor:
             elif isinstance(message, pb.OrderStatus):
                 self._holders(message)
                 self.status[message.order_id] = int(message.status)
+                self.reached_ms.setdefault(
+                    (message.order_id, int(message.status)), int(message.sim_ms)
+                )
                 if message.status in (S.ORDER_STATUS_CODE_FETCHING, S.ORDER_STATUS_CODE_DONE):
                     self.planned.add(message.order_id)
             elif isinstance(message, pb.Order):
@@ -280,6 +285,11 @@ class Monitor:
                         "still_s": round(still, 1),
                     }
 
+    def job_legs(self) -> dict[str, dict[str, float | int | None]]:
+        """How long the jobs of the run took, leg by leg (:func:`job_legs`)."""
+        with self.lock:
+            return job_legs(dict(self.reached_ms))
+
     def counts(self) -> dict[str, int]:
         """Orders by latest status, and the totals."""
         with self.lock:
@@ -306,6 +316,39 @@ class Monitor:
                 "failed": by[S.ORDER_STATUS_CODE_FAILED],
                 "unseen": self.offered - len(self.status),
             }
+
+
+_LEGS = {
+    "waiting": (S.ORDER_STATUS_CODE_QUEUED, S.ORDER_STATUS_CODE_ASSIGNED),
+    "fetching": (S.ORDER_STATUS_CODE_ASSIGNED, S.ORDER_STATUS_CODE_DELIVERING),
+    "delivering": (S.ORDER_STATUS_CODE_DELIVERING, S.ORDER_STATUS_CODE_RETURNING),
+    "returning": (S.ORDER_STATUS_CODE_RETURNING, S.ORDER_STATUS_CODE_DONE),
+    "job": (S.ORDER_STATUS_CODE_ASSIGNED, S.ORDER_STATUS_CODE_DONE),
+}
+"""The legs :func:`job_legs` reports: from one order status to another."""
+
+
+def job_legs(reached_ms: dict[tuple[str, int], int]) -> dict[str, dict[str, float | int | None]]:
+    """How long jobs took, leg by leg, from ``reached_ms`` (the sim ms each order first
+    reported each status): waiting for a robot, fetching the rack, taking it to the station
+    and the pick, returning it, and the whole job from assignment to done (sim s; from the
+    first report of one status to the first of the next; only jobs that got that far). A job
+    that ends past the run is not counted, so the legs of a run shorter than a job are biased
+    towards the short ones."""
+    legs: dict[str, dict[str, float | int | None]] = {}
+    for name, (a, b) in _LEGS.items():
+        spans = sorted(
+            (reached_ms[order, b] - at) / 1000
+            for (order, status), at in reached_ms.items()
+            if status == a and (order, b) in reached_ms
+        )
+        legs[name] = {
+            "count": len(spans),
+            "mean_s": round(statistics.fmean(spans), 1) if spans else None,
+            "p50_s": _round(_percentile(spans, 0.5)),
+            "max_s": _round(spans[-1] if spans else None),
+        }
+    return legs
 
 
 def _elide_ids(detail: str) -> str:
@@ -546,6 +589,7 @@ def _figures(
         "replans_by_reason": dict(monitor.replan_reasons.most_common(15)),
         "human_replans_by_cause": dict(monitor.human_replans),
         "robot_commands": dict(monitor.commands),
+        "job_legs_s": monitor.job_legs(),
         "robots_stuck": {
             "bound_s": o.stuck_s,
             "count": len(stuck),

@@ -55,3 +55,32 @@ def test_a_robot_that_moves_is_not_stuck():
     for second in range(0, 20):
         monitor.on_message(states(second * 1000, 1.0 + second * 0.5, pb.MOTION_STATE_MOVING))
     assert not monitor.stuck and monitor.longest_still_s == 0.0
+
+
+def _status(order: str, code: int, sim_ms: int) -> SimpleNamespace:
+    return SimpleNamespace(
+        message=pb.OrderStatus(order_id=order, status=code, robot_id="r1", sim_ms=sim_ms)
+    )
+
+
+def test_job_legs_run_from_the_first_report_of_a_status_to_the_first_of_the_next():
+    S = pb.OrderStatusCode
+    monitor = Monitor()
+    for code, at in (
+        (S.ORDER_STATUS_CODE_QUEUED, 0),
+        (S.ORDER_STATUS_CODE_ASSIGNED, 4_000),
+        (S.ORDER_STATUS_CODE_FETCHING, 4_000),
+        (S.ORDER_STATUS_CODE_FETCHING, 9_000),  # replanned: a second report, not a new leg
+        (S.ORDER_STATUS_CODE_DELIVERING, 64_000),
+        (S.ORDER_STATUS_CODE_RETURNING, 150_000),
+        (S.ORDER_STATUS_CODE_DONE, 210_000),
+    ):
+        monitor.on_message(_status("o1", code, at))
+    for code, at in ((S.ORDER_STATUS_CODE_QUEUED, 1_000), (S.ORDER_STATUS_CODE_ASSIGNED, 3_000)):
+        monitor.on_message(_status("o2", code, at))  # still fetching when the run ends
+    legs = monitor.job_legs()
+    assert legs["waiting"] == {"count": 2, "mean_s": 3.0, "p50_s": 4.0, "max_s": 4.0}
+    assert legs["fetching"] == {"count": 1, "mean_s": 60.0, "p50_s": 60.0, "max_s": 60.0}
+    assert legs["delivering"]["mean_s"] == 86.0
+    assert legs["returning"]["mean_s"] == 60.0
+    assert legs["job"] == {"count": 1, "mean_s": 206.0, "p50_s": 206.0, "max_s": 206.0}
