@@ -425,7 +425,12 @@ class FleetManager:
                 reply.ok = not failed
             elif kind == "evade":
                 evade = request.evade
-                planned, failed = self.evade(evade.human_id, evade.windows, list(evade.robot_ids))
+                planned, failed = self.evade(
+                    evade.human_id,
+                    evade.windows,
+                    list(evade.robot_ids),
+                    first_failure_only=evade.first_failure_only,
+                )
                 reply.robot_ids.extend(planned)
                 reply.failed.extend(failed)
                 reply.ok = not failed
@@ -494,10 +499,17 @@ class FleetManager:
         return planned, failed
 
     def evade(
-        self, human_id: str, windows: Iterable[pb.PlanStep], robot_ids: list[str]
+        self,
+        human_id: str,
+        windows: Iterable[pb.PlanStep],
+        robot_ids: list[str],
+        *,
+        first_failure_only: bool = False,
     ) -> tuple[list[str], list[str]]:
         """The evasive manoeuvre: block the human's windows, then move each robot to the node
-        closest to its goal that does not conflict with them. All or nothing."""
+        closest to its goal that does not conflict with them. All or nothing: returns the
+        robots moved, or none and those that found no refuge (only the first of them with
+        ``first_failure_only``: the robots after it are not searched)."""
         owner = _human_owner(human_id)
         spans = [(w.resource, int(w.enter_ms), int(w.exit_ms)) for w in windows]
         touched = {r for r, _s, _e in spans}
@@ -520,6 +532,8 @@ class FleetManager:
                 planned.append(robot_id)
             else:
                 failed.append(robot_id)
+                if first_failure_only:
+                    break
         if failed:  # roll back: nobody moves, the human's windows go too
             self.table.release(owner)
             for robot_id in saved:  # all first: one's old plan may cross another's new one

@@ -666,18 +666,23 @@ class HumanAwarePlanner:
         (no node within safety region 2 of them) and the evasion is asked again for that
         path, up to ``evasion_rounds`` requests, each around every robot that failed so far.
         Every request is still all or nothing on the fleet's side, so a robot never moves
-        for a path the worker is not given."""
+        for a path the worker is not given. The last request (the only one, with ``"all"``)
+        asks the fleet to stop at the first robot without a refuge: its failures are not
+        planned around, and a robot tried costs the fleet up to a dozen searches."""
         region2 = self.layout.safety.region2
         around: set[str] = set()
         rounds = self.config.evasion_rounds if self.config.evasion == "partial" else 1
         for attempt in range(rounds):
             windows = self._windows(track, path)
+            last = attempt == rounds - 1  # its failures are not planned around
             reply = self._call(
-                pb.FleetRequest(evade=pb.EvadeHuman(human_id=track.id, windows=windows))
+                pb.FleetRequest(
+                    evade=pb.EvadeHuman(human_id=track.id, windows=windows, first_failure_only=last)
+                )
             )
             if reply is None:
                 return None
-            if reply.ok or attempt == rounds - 1:
+            if reply.ok or last:
                 break
             failed = set(reply.failed) - around
             if not failed:

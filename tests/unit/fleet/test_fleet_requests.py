@@ -298,6 +298,34 @@ def test_evasion_is_all_or_nothing():
     assert "human:w1" not in fleet.table.timelines.owners()
 
 
+def test_an_evasion_asked_for_its_first_failure_only_stops_there(monkeypatch):
+    _layout, world, fleet = setup({"r1": "a5", "r2": "a7"})
+    cycle(world, fleet, 1)
+    before = dict(fleet.table.plans)
+    everything = list(fleet.graph.lengths)
+    tried: list[str] = []
+    evade_one = fleet._evade_one
+    monkeypatch.setattr(
+        fleet, "_evade_one", lambda view, near: tried.append(view.id) or evade_one(view, near)
+    )
+    replies = {}
+    for first_only in (False, True):
+        tried.clear()
+        now = world.t_ms
+        evade = pb.EvadeHuman(
+            human_id="w1",
+            windows=windows(everything, now, now + 60000),
+            robot_ids=["r1", "r2"],
+            first_failure_only=first_only,
+        )
+        replies[first_only] = (request(fleet, world, evade=evade), list(tried))
+    (every, every_tried), (first, first_tried) = replies[False], replies[True]
+    assert not every.ok and list(every.failed) == ["r1", "r2"] and every_tried == ["r1", "r2"]
+    assert not first.ok and list(first.failed) == ["r1"] and first_tried == ["r1"]
+    assert fleet.table.plans == before, "nothing moved either way"
+    assert "human:w1" not in fleet.table.timelines.owners()
+
+
 def test_unknown_things_get_an_explicit_failure():
     _layout, world, fleet = setup({"r1": "a5"})
     reply = request(

@@ -505,6 +505,7 @@ def test_the_papers_evasion_is_all_or_nothing_the_worker_waits_for_any_robot_in_
     fleet = EvasionScript(["r1"], [])
     _hap, instructions = _two_robot_worker(fleet, "all")
     assert len(fleet.evasions) == 1
+    assert fleet.evasions[0].first_failure_only, "no round after it: the first failure tells"
     assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_WAIT]
     assert "evasion failed for r1" in instructions[0].reason
 
@@ -513,6 +514,7 @@ def test_a_partial_evasion_plans_the_worker_around_the_robots_that_cannot_move()
     fleet = EvasionScript(["r1"], [])  # r1 finds no refuge; for the detour, r2 moves
     hap, instructions = _two_robot_worker(fleet, "partial")
     assert len(fleet.evasions) == 2, "the shortest path past r1, then the detour past r2"
+    assert not any(e.first_failure_only for e in fleet.evasions), "rounds left: every failure"
     assert [i.kind for i in instructions] == [pb.INSTRUCTION_KIND_FOLLOW]
     follow = instructions[0]
     assert follow.plan.nodes[0] == "h0" and follow.plan.nodes[-1] == "h9"

@@ -558,14 +558,16 @@ class ReplanRobots(_message.Message):
     def __init__(self, robot_ids: _Optional[_Iterable[str]] = ..., all_held: _Optional[bool] = ..., cause: _Optional[_Union[ReplanCause, str]] = ...) -> None: ...
 
 class EvadeHuman(_message.Message):
-    __slots__ = ("human_id", "windows", "robot_ids")
+    __slots__ = ("human_id", "windows", "robot_ids", "first_failure_only")
     HUMAN_ID_FIELD_NUMBER: _ClassVar[int]
     WINDOWS_FIELD_NUMBER: _ClassVar[int]
     ROBOT_IDS_FIELD_NUMBER: _ClassVar[int]
+    FIRST_FAILURE_ONLY_FIELD_NUMBER: _ClassVar[int]
     human_id: str
     windows: _containers.RepeatedCompositeFieldContainer[PlanStep]
     robot_ids: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, human_id: _Optional[str] = ..., windows: _Optional[_Iterable[_Union[PlanStep, _Mapping]]] = ..., robot_ids: _Optional[_Iterable[str]] = ...) -> None: ...
+    first_failure_only: bool
+    def __init__(self, human_id: _Optional[str] = ..., windows: _Optional[_Iterable[_Union[PlanStep, _Mapping]]] = ..., robot_ids: _Optional[_Iterable[str]] = ..., first_failure_only: _Optional[bool] = ...) -> None: ...
 
 class ClearHuman(_message.Message):
     __slots__ = ("human_id",)
