@@ -4,8 +4,8 @@
 (340 x 164 cells, 54,756 nodes, 16,000 racks) with ``STATIONS`` picking stations and one
 charger per robot; a scenario with ``robots`` robots on the chargers, ``workers`` workers and
 a Poisson stream of orders for random racks at ``rate`` orders per second (default
-``robots / JOB_CYCLE_S``: enough to keep every robot busy if a job takes ``JOB_CYCLE_S`` s
-from assignment back to a charger on this map). ``--layout default`` runs the same on the
+``robots / JOB_CYCLE_S``: what the robots can carry, a job taking ``JOB_CYCLE_S`` s from
+assignment to done on this map, as measured). ``--layout default`` runs the same on the
 shipped layout (for the short smoke variant).
 
 The real services run as processes over a real router, as ``aisle up`` starts them: an
@@ -84,8 +84,12 @@ LARGE_MAP = Path(
 )
 STATIONS = 40
 """Picking stations on the large map (10 s per pick: at most 4 orders per second)."""
-JOB_CYCLE_S = 300.0
-"""Assumed seconds from assignment back to a charger per job, for the default order rate."""
+JOB_CYCLE_S = 420.0
+"""Seconds a job takes on the large map, for the default order rate: assignment to done
+took 416 s on average (p50 415 s, 267 jobs) in ``python -m benchmarks.fleet_cpu --robots 100
+--duration 1500 --baseline-robots 0`` (its ``job_legs_s``: fetching 105 s, delivering and
+the pick 182 s, returning 127 s). It was 300 s, assumed: that offered 1.4 times what the
+robots can carry, so in any run longer than a job the backlog grew whatever the planner."""
 SAMPLE_S = 2.0
 """Sampling period of the backlog and memory time series (wall seconds)."""
 SERVICES = ("fleet", "hap", "hir", "gateway")
