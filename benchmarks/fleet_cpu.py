@@ -43,6 +43,7 @@ from typing import Any
 
 from benchmarks.common import calibrate, parse_dataclass_options, write_result
 from benchmarks.scale import JOB_CYCLE_S, build_layout, job_legs, scale_scenario
+from services.common.heap import tune_collector
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet.manager import FleetManager, RealTime
 from services.sim.world import World
@@ -76,6 +77,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     world = World(layout, scenario)
     fleet = FleetManager(layout, graph=world.graph)
     fleet.sync_world(world.snapshot())
+    tune_collector()  # as the services do once they are built
     # With plans arriving late the fleet needs the plan acknowledgement allowance (without it
     # every stopped robot would be taken for one that lost its plan); no wall-clock budget.
     real_time = (

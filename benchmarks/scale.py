@@ -32,7 +32,8 @@ fleet's own plans (the ``latency_us`` of its replan events, the repair step's mo
 excluded); the simulator's cycle overruns (cycles whose work ended past the next cycle's
 wall-clock deadline), its worst lateness and the achieved sim seconds per wall second;
 ticks the fleet skipped to catch up; peak memory (VmHWM) per service and resident memory in
-the middle and at the end of the run (and its growth over the second half); collisions; and
+the middle and at the end of the run (and its growth over the second half); collisions,
+encounters (a robot's safety stop for a worker within region 1) and deliveries; and
 *stuck robots*: a robot that holds a job (an order it is fetching, delivering or returning)
 and has not moved for more than ``stuck_s`` sim seconds (the longest such stillness is
 reported too). The monitor reads robot states once per sim second.
@@ -614,7 +615,10 @@ def _figures(
             "cycle_resyncs": sim_health.get("cycle_resyncs"),
             "sim_s_per_wall_s": sim_factor,
             "collisions": sim_health.get("collisions"),
+            # a robot's safety stop for a worker within region 1: what --interrupt trades
+            "encounters": sim_health.get("encounters"),
             "robot_deliveries": sim_health.get("robot_deliveries"),
+            "human_deliveries": sim_health.get("human_deliveries"),
             "plans_rejected": sim_health.get("plans_rejected"),
         },
         "fleet": {

@@ -23,6 +23,7 @@ from pydantic import Field
 
 from services.common.bus import BusInputs, QoS
 from services.common.clock import LockstepParticipant
+from services.common.heap import tune_collector
 from services.common.keys import Keys
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -89,6 +90,7 @@ def run_fleet(settings: FleetSettings) -> int:
     with service_context("fleet", settings) as ctx:
         layout = load_layout(settings.layout)
         manager = FleetManager(layout, FleetConfig())
+        ctx.log.info("collector tuned", extra={"frozen_objects": tune_collector()})
         return FleetLoop(ctx, settings, manager).run()
 
 

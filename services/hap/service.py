@@ -24,6 +24,7 @@ from pydantic import Field
 
 from services.common.bus import Bus, BusInputs, Inbox, QoS
 from services.common.clock import LockstepParticipant
+from services.common.heap import tune_collector
 from services.common.keys import Keys
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -96,6 +97,7 @@ def run_hap(settings: HapSettings) -> int:
         planner = HumanAwarePlanner(
             layout, BusFleetClient(ctx.bus, settings.fleet_timeout_s), config
         )
+        ctx.log.info("collector tuned", extra={"frozen_objects": tune_collector()})
         return HapLoop(ctx, planner).run()
 
 

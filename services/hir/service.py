@@ -21,6 +21,7 @@ from pydantic import Field
 
 from services.common.bus import BusInputs, QoS
 from services.common.clock import LockstepParticipant
+from services.common.heap import tune_collector
 from services.common.keys import Keys
 from services.common.layout import Layout, load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -145,6 +146,7 @@ def run_hir(settings: HirSettings) -> int:
     """Run the intention recognition service until stopped."""
     with service_context("hir", settings) as ctx:
         service = IntentionService(load_layout(settings.layout), settings.hir_mode)
+        ctx.log.info("collector tuned", extra={"frozen_objects": tune_collector()})
         return _loop(ctx, service)
 
 

@@ -30,7 +30,6 @@ Robots stop where they are when the last ``fleet`` liveliness token disappears (
 
 from __future__ import annotations
 
-import gc
 import json
 import threading
 import time
@@ -42,6 +41,7 @@ from google.protobuf.json_format import MessageToDict
 from pydantic import Field
 
 from services.common.bus import BusInputs, Inbox, QoS, Received
+from services.common.heap import tune_collector
 from services.common.keys import Keys
 from services.common.layout import Layout, load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -265,8 +265,8 @@ def run_sim(settings: SimSettings) -> int:
     with service_context("sim", settings) as ctx:
         world, scenario, _layout = build_world(settings)
         # The layout and world are long-lived: keep them out of the cyclic collector's full
-        # passes, which otherwise cost 100+ ms cycles on large maps.
-        gc.freeze()
+        # passes, which otherwise cost 100+ ms cycles on large maps (services.common.heap).
+        frozen = tune_collector()
         ctx.log.info(
             "world ready",
             extra={
@@ -276,6 +276,7 @@ def run_sim(settings: SimSettings) -> int:
                 "clock": settings.clock,
                 "period_ms": settings.period_ms,
                 "steps_per_tick": settings.steps_per_tick,
+                "frozen_objects": frozen,
             },
         )
         return SimLoop(ctx, settings, world, scenario).run()
