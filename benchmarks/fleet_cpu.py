@@ -20,9 +20,12 @@ each) late, as a slow real-time fleet's plans reach the robots, and reports the 
 simulator rejects because the robot had moved on, and the plans made in all; the fleet then
 runs with the real-time allowances (no cycle budget), ``--commit-ms`` (default
 ``RealTime.commit_ms``) the time ahead a robot's current plan is kept when it is planned
-again (0: planned from where it was seen, as before that allowance). ``job_legs_s``: how
-long the jobs took, leg by leg (:func:`benchmarks.scale.job_legs`); a run of 1,500 s at 100
-robots measures the job cycle that :data:`benchmarks.scale.JOB_CYCLE_S` assumes. **Baseline in
+again (0: planned from where it was seen, as before that allowance). ``collector``: the
+garbage collector's time and longest pause per generation, with it tuned as the services
+run it (:mod:`services.common.heap`) or, ``--collector default``, with CPython's defaults.
+``job_legs_s``: how long the jobs took, leg by leg (:func:`benchmarks.scale.job_legs`); a
+run of 1,500 s at 100 robots measures the job cycle that :data:`benchmarks.scale.JOB_CYCLE_S`
+assumes. **Baseline in
 the same run**: the same at ``baseline_robots`` robots (default 50).
 
 Run: ``python -m benchmarks fleet_cpu`` (800 robots, 150 s: about two minutes), or
@@ -33,6 +36,7 @@ the shipped layout); options also read ``AISLE_FLEET_CPU_<OPTION>``. Writes
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 import tempfile
@@ -65,7 +69,39 @@ class Options:
     plan_delay_steps: int = 0
     commit_ms: int = RealTime().commit_ms  # with a delay: how far ahead plans keep (0: none)
     layout: str = "large"  # "large" (MovingAI) or "default" (the short variant)
+    collector: str = "tuned"  # "tuned" as the services run (services.common.heap), or "default"
     out: str = ""  # result file; default benchmarks/results/fleet_cpu.json
+
+
+class CollectorPauses:
+    """A :data:`gc.callbacks` hook: the collector's pauses, per generation (world and fleet
+    alike: a pause stops whichever is running)."""
+
+    def __init__(self) -> None:
+        self._started = 0.0
+        self.pauses: dict[int, list[float]] = {0: [], 1: [], 2: []}
+
+    def __call__(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._started = time.perf_counter()
+        else:
+            self.pauses[info["generation"]].append(time.perf_counter() - self._started)
+
+    def summary(self) -> dict[str, Any]:
+        """Collections, seconds and the longest pause (ms) per generation, and in all."""
+        every = [p for pauses in self.pauses.values() for p in pauses]
+        return {
+            "s": round(sum(every), 2),
+            "max_pause_ms": round(1000 * max(every, default=0.0), 1),
+            "by_generation": {
+                str(g): {
+                    "collections": len(p),
+                    "s": round(sum(p), 2),
+                    "max_pause_ms": round(1000 * max(p, default=0.0), 1),
+                }
+                for g, p in self.pauses.items()
+            },
+        }
 
 
 def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
@@ -77,7 +113,9 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     world = World(layout, scenario)
     fleet = FleetManager(layout, graph=world.graph)
     fleet.sync_world(world.snapshot())
-    tune_collector()  # as the services do once they are built
+    if options.collector == "tuned":
+        tune_collector()  # as the services do once they are built
+    pauses = CollectorPauses()
     # With plans arriving late the fleet needs the plan acknowledgement allowance (without it
     # every stopped robot would be taken for one that lost its plan); no wall-clock budget.
     real_time = (
@@ -93,6 +131,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     window_plans = 0
     reached: dict[tuple[str, int], int] = {}
     end_ms = int(options.duration * 1000)
+    gc.callbacks.append(pauses)  # removed after the loop (a failed run ends the process)
     while world.t_ms < end_ms:
         started = time.process_time()
         fleet.observe(world.robot_states(), events)
@@ -131,6 +170,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
             )
             window_cpu, window_plans = 0.0, fleet.plans_made
             window_end_ms += int(WINDOW_S * 1000)
+    gc.callbacks.remove(pauses)
     return {
         "robots": robots,
         "workers": options.workers,
@@ -146,6 +186,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         "plans_kept_ahead": fleet.plans_kept_ahead,
         "orders_queued_at_end": len(fleet.queue),
         "collisions": int(world.counters.collisions),
+        "collector": pauses.summary(),
         "job_legs_s": job_legs(reached),
         "windows": windows,
         "plans_digest": digest.hexdigest()[:16],
@@ -157,6 +198,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     options = parse_dataclass_options(
         Options, "AISLE_FLEET_CPU_", "python -m benchmarks.fleet_cpu", __doc__, argv
     )
+    if options.collector not in ("tuned", "default"):
+        raise SystemExit(f"--collector must be tuned or default, not {options.collector!r}")
     calibration = calibrate()
     with tempfile.TemporaryDirectory(prefix="aisle-fleet-cpu-") as tmp:
         load = run(options.robots, options, Path(tmp) / "load")
@@ -169,7 +212,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"{options.robots} robots, {options.duration:.0f} s in lockstep: fleet CPU "
         f"{load['cpu_per_sim_s']:.2f} s per sim s ({load['cpu_per_sim_s_last_window']} in the "
         f"last {WINDOW_S:.0f} s), {load['plans']} plans, {load['cpu_ms_per_plan']} ms each, "
-        f"{load['plans_rejected']} rejected"
+        f"{load['plans_rejected']} rejected; in the collector {load['collector']['s']} s, "
+        f"pauses up to {load['collector']['max_pause_ms']} ms ({options.collector})"
     )
     if baseline is not None:
         summary += (

@@ -32,7 +32,8 @@ fleet's own plans (the ``latency_us`` of its replan events, the repair step's mo
 excluded); the simulator's cycle overruns (cycles whose work ended past the next cycle's
 wall-clock deadline), its worst lateness and the achieved sim seconds per wall second;
 ticks the fleet skipped to catch up; peak memory (VmHWM) per service and resident memory in
-the middle and at the end of the run (and its growth over the second half); collisions,
+the middle and at the end of the run (and its growth over the second half); the share of a
+core each service used over the second half (``cpu_share_second_half``); collisions,
 encounters (a robot's safety stop for a worker within region 1) and deliveries; and
 *stuck robots*: a robot that holds a job (an order it is fetching, delivering or returning)
 and has not moved for more than ``stuck_s`` sim seconds (the longest such stillness is
@@ -178,6 +179,16 @@ def proc_memory_mb(pid: int) -> dict[str, float]:
     except OSError:
         pass
     return out
+
+
+def proc_cpu_s(pid: int) -> float | None:
+    """CPU seconds (user and system) a process has used so far, or None if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    except OSError:
+        return None
+    # utime and stime are the 14th and 15th fields, counting the pid and the name
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # --------------------------------------------------------------------------- the monitor
@@ -529,6 +540,9 @@ def _measure(
                 memory[child.name].append(mem["rss"])
                 peak[child.name] = max(peak.get(child.name, 0.0), mem.get("hwm", 0.0))
         row["rss_mb"] = {name: values[-1] for name, values in memory.items() if values}
+        row["cpu_s"] = {
+            child.name: cpu for child in children if (cpu := proc_cpu_s(child.proc.pid)) is not None
+        }
         series.append(row)
     time.sleep(3 * SAMPLE_S)  # the last statuses and health beacons
     for child in children:  # the sim has exited: its peak is the last sampled one
@@ -648,8 +662,18 @@ def _figures(
             }
             for name, values in memory.items()
         },
+        "cpu_share_second_half": _cpu_share(half),
         "series": series,
     }
+
+
+def _cpu_share(half: list[dict[str, Any]]) -> dict[str, float]:
+    """Per service, the share of one core it used over the second half (wall-clock)."""
+    if len(half) < 2 or half[-1]["t_s"] <= half[0]["t_s"]:
+        return {}
+    first, last = half[0]["cpu_s"], half[-1]["cpu_s"]
+    wall = half[-1]["t_s"] - half[0]["t_s"]
+    return {name: round((last[name] - first[name]) / wall, 2) for name in last if name in first}
 
 
 def _round(value: float | None) -> float | None:

@@ -79,12 +79,16 @@ def test_rest_burst_short_variant(tmp_path: Path) -> None:
 
 
 def test_fleet_cpu_short_variant_decides_the_same_every_run(tmp_path: Path) -> None:
-    """In lockstep the fleet's plans do not depend on the machine: two runs, one digest.
-    With its output 1.5 s late the simulator rejects plans made for where robots were."""
+    """In lockstep the fleet's plans do not depend on the machine: two runs, one digest, nor
+    on the collector's tuning (the second runs with CPython's defaults). With its output
+    1.5 s late the simulator rejects plans made for where robots were."""
     args = ("--layout", "default", "--robots", "8", "--duration", "90", "--baseline-robots", "0")
     first = _bench("fleet_cpu", tmp_path / "a.json", *args, timeout=120)["load"]
-    again = _bench("fleet_cpu", tmp_path / "b.json", *args, timeout=120)["load"]
+    again = _bench("fleet_cpu", tmp_path / "b.json", *args, "--collector", "default", timeout=120)[
+        "load"
+    ]
     assert first["plans"] > 0 and first["fleet_cpu_s"] > 0 and first["windows"]
+    assert first["collector"]["by_generation"]["0"]["collections"] > 0
     assert first["plans_digest"] == again["plans_digest"] and first["plans"] == again["plans"]
     assert first["plans_rejected"] == 0 and first["collisions"] == 0
     late = _bench("fleet_cpu", tmp_path / "c.json", *args, "--plan-delay-steps", "15", timeout=120)

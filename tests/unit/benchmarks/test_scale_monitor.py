@@ -1,8 +1,9 @@
 """The scale benchmark's monitor: who counts as stuck, and what it says of them."""
 
+import os
 from types import SimpleNamespace
 
-from benchmarks.scale import Monitor
+from benchmarks.scale import Monitor, _cpu_share, proc_cpu_s
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 
 
@@ -84,3 +85,21 @@ def test_job_legs_run_from_the_first_report_of_a_status_to_the_first_of_the_next
     assert legs["delivering"]["mean_s"] == 86.0
     assert legs["returning"]["mean_s"] == 60.0
     assert legs["job"] == {"count": 1, "mean_s": 206.0, "p50_s": 206.0, "max_s": 206.0}
+
+
+def test_cpu_share_is_cpu_seconds_over_wall_seconds_of_the_second_half():
+    half = [
+        {"t_s": 100.0, "cpu_s": {"fleet": 50.0, "sim": 20.0}},
+        {"t_s": 150.0, "cpu_s": {"fleet": 90.0, "sim": 30.0}},
+        {"t_s": 200.0, "cpu_s": {"fleet": 140.0, "sim": 45.0, "hap": 3.0}},
+    ]
+    assert _cpu_share(half) == {"fleet": 0.9, "sim": 0.25}
+    assert _cpu_share(half[:1]) == {}
+
+
+def test_proc_cpu_s_reads_this_process_and_none_for_a_gone_one():
+    before = proc_cpu_s(os.getpid())
+    sum(range(2_000_000))
+    after = proc_cpu_s(os.getpid())
+    assert before is not None and after is not None and after >= before > 0
+    assert proc_cpu_s(2**22 + 12345) is None
