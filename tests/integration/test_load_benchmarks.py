@@ -88,7 +88,8 @@ def test_fleet_cpu_short_variant_decides_the_same_every_run(tmp_path: Path) -> N
         "load"
     ]
     assert first["plans"] > 0 and first["fleet_cpu_s"] > 0 and first["windows"]
-    assert first["collector"]["by_generation"]["0"]["collections"] > 0
+    young = [run["collector"]["by_generation"]["0"]["collections"] for run in (first, again)]
+    assert young[1] > young[0] >= 0  # tuned, the young generation is collected less often
     assert first["plans_digest"] == again["plans_digest"] and first["plans"] == again["plans"]
     assert first["plans_rejected"] == 0 and first["collisions"] == 0
     late = _bench("fleet_cpu", tmp_path / "c.json", *args, "--plan-delay-steps", "15", timeout=120)
