@@ -107,6 +107,7 @@ PRUNE_EVERY_MS = 15_000  # ... this often. An interval that ended cannot conflic
 # timeline near a busy aisle is written by many plans: every 5 s, each was visited up to three
 # times as often, and pruning was a tenth of the fleet's CPU at 800 robots (same plans either
 # way: benchmarks/fleet_cpu.py's digest)
+PRUNE_SHARE = 0.2  # of a real-time cycle's budget, at most, for pruning (the rest: next cycles)
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
 _PHYSICAL = (Kind.PHYSICAL,)
 
@@ -620,10 +621,15 @@ class FleetManager:
         self._commit_ms = real_time.commit_ms if real_time is not None else 0
         budget_s = real_time.budget_s if real_time is not None else None
         deadline = None if budget_s is None else time.perf_counter() + budget_s
+        # In real time a prune takes at most a fifth of the cycle's budget; what is left is
+        # pruned in the next cycles (the intervals left have all ended: see ReservationTable.prune).
+        prune_until = None if budget_s is None else time.perf_counter() + budget_s * PRUNE_SHARE
         if now_ms - self._pruned_ms >= PRUNE_EVERY_MS or now_ms < self._pruned_ms:
             self._pruned_ms = now_ms
-            self.table.prune(now_ms - PRUNE_KEEP_MS)
+            self.table.prune(now_ms - PRUNE_KEEP_MS, prune_until)
             self._retire_finished()
+        elif self.table.pruning:
+            self.table.prune(self._pruned_ms - PRUNE_KEEP_MS, prune_until)
         # The robots from where the last budgeted cycle stopped, then the order queue; while
         # orders wait, the robots get half of the budget (and at least one robot each).
         robots_until = deadline

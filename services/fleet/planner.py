@@ -1491,15 +1491,22 @@ class ReservationTable:
                 self._write(previous)
             raise
 
-    def prune(self, before_ms: int) -> list[str]:
+    def prune(self, before_ms: int, deadline: float | None = None) -> list[str]:
         """Forget plans finished (with margin) and intervals ended by ``before_ms``; returns
-        the owners whose plans were dropped."""
+        the owners whose plans were dropped. With a :func:`time.perf_counter` ``deadline``
+        the timelines may be left part-pruned (:attr:`pruning`; see
+        :meth:`ResourceTimelines.prune`): call again to go on."""
         margin = self.config.margin_ms
         done = sorted(o for o, p in self.plans.items() if p.end_ms + margin <= before_ms)
         for owner in done:
             self.release(owner)
-        self.timelines.prune(before_ms)
+        self.timelines.prune(before_ms, deadline)
         return done
+
+    @property
+    def pruning(self) -> bool:
+        """Whether the last prune stopped at its deadline with timelines left to visit."""
+        return self.timelines.pruning
 
     # prioritised planning with repair --------------------------------------------------------
     def plan_and_reserve(

@@ -34,6 +34,7 @@ from __future__ import annotations
 import bisect
 import heapq
 import itertools
+import time
 from collections import defaultdict
 from collections.abc import Collection, Iterable, Iterator, Mapping
 from enum import StrEnum
@@ -62,6 +63,7 @@ BUSY_KINDS = (Kind.PHYSICAL, Kind.CONFLICTING, Kind.BLOCK)
 
 _KINDS = tuple(Kind)
 _CODES = {kind: code for code, kind in enumerate(_KINDS)}
+_PRUNE_CHECK_EVERY = 64  # timelines a deadline-bound prune visits between two clock reads
 
 
 class Interval(NamedTuple):
@@ -218,6 +220,8 @@ class ResourceTimelines:
         self._expiry: list[tuple[int, int, int, Collection[str], str]] = []
         # Owners whose entries may not be sorted by end (written out of order: blocks).
         self._unsorted: set[str] = set()
+        # Timelines a prune stopped at its deadline has still to visit.
+        self._due: set[tuple[str, Kind]] = set()
         self._writes = itertools.count()
 
     # writing -------------------------------------------------------------------------------
@@ -303,21 +307,52 @@ class ResourceTimelines:
             with_slow.pop(resource, None)
         return len(entries)
 
-    def prune(self, before_ms: int) -> int:
+    def prune(self, before_ms: int, deadline: float | None = None) -> int:
         """Forget every interval that ends at or before ``before_ms``; returns the count.
 
         Only the timelines written by something that has ended since the last prune are
-        visited (the expiry heap); emptied timelines are dropped."""
+        visited (the expiry heap); emptied timelines are dropped. With a
+        :func:`time.perf_counter` ``deadline``, the timelines not yet visited when it passes
+        stay due (:attr:`pruning`) and the next call visits them first, at its own
+        ``before_ms``: at 800 robots the 15 s between two prunes left up to 2 s of work, a
+        fleet cycle standing still. What is left holds only intervals that have ended, which
+        no plan starting now can meet: it costs memory and reading time, not correctness.
+
+        Each call first drops the ended entries of the owner index of every owner with an
+        interval ending by ``before_ms`` (quick, never left for later), then visits due
+        timelines: an interval leaves its owner's entries no later than its timeline, so
+        :meth:`remove_owner` finds every interval its entries name."""
         expiry, lines, all_busy, entries = self._expiry, self._lines, self._busy, self._entries
-        due: set[tuple[str, Kind]] = set()
+        due = self._due
         owners: set[str] = set()
         while expiry and expiry[0][0] <= before_ms:
             _end, _n, code, resources, owner = heapq.heappop(expiry)
             kind = _KINDS[code]
             due.update((resource, kind) for resource in resources)
             owners.add(owner)
-        count = 0
-        for key in due:
+        # An entry goes exactly when its interval does: when it ends by ``before_ms``. A
+        # robot's entries are in the order of its plan's steps, whose ends never decrease:
+        # the prefix that ended goes (a scan of every entry of every robot was a fifth of
+        # the pruning at 800 robots); others' (blocks in any order) are filtered.
+        unsorted = self._unsorted
+        for owner in owners:
+            held = entries.get(owner)
+            if held is None:
+                continue
+            if owner in unsorted:
+                held[:] = [e for e in held if e[3] > before_ms]
+            else:
+                del held[: bisect.bisect_right(held, before_ms, key=_entry_end)]
+            if not held:
+                del entries[owner]
+                unsorted.discard(owner)
+        count = visited = 0
+        clock = time.perf_counter
+        while due:
+            if deadline is not None and not visited % _PRUNE_CHECK_EVERY and clock() > deadline:
+                break
+            visited += 1
+            key = due.pop()
             line = lines.get(key)
             if line is None:
                 continue
@@ -337,23 +372,12 @@ class ResourceTimelines:
                     all_busy[resource] = busy
                 else:
                     del all_busy[resource]
-        # An entry goes exactly when its interval does: when it ends by ``before_ms``. A
-        # robot's entries are in the order of its plan's steps, whose ends never decrease:
-        # the prefix that ended goes (a scan of every entry of every robot was a fifth of
-        # the pruning at 800 robots); others' (blocks in any order) are filtered.
-        unsorted = self._unsorted
-        for owner in owners:
-            held = entries.get(owner)
-            if held is None:
-                continue
-            if owner in unsorted:
-                held[:] = [e for e in held if e[3] > before_ms]
-            else:
-                del held[: bisect.bisect_right(held, before_ms, key=_entry_end)]
-            if not held:
-                del entries[owner]
-                unsorted.discard(owner)
         return count
+
+    @property
+    def pruning(self) -> bool:
+        """Whether a prune stopped at its deadline left timelines to visit."""
+        return bool(self._due)
 
     def _add(self, resource: str, kind: Kind, interval: Interval) -> None:
         line = self._lines.get((resource, kind))

@@ -1,5 +1,7 @@
 """Owner-tagged timelines: intervals, margins, windows, removal by owner."""
 
+from unittest.mock import patch
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -10,6 +12,7 @@ from services.fleet.timeline import (
     Kind,
     ResourceTimelines,
     Timeline,
+    Windows,
     usable_windows,
 )
 
@@ -246,3 +249,84 @@ def test_cached_windows_follow_every_change(ops, margin):
             (e.resource, e.kind, e.interval.start, e.interval.end) for e in store.entries(owner)
         )
         assert mine == sorted((r, k, s, e) for o, r, k, s, e in held if o == owner)
+
+
+def _from(windows: Windows, t: int) -> list[tuple[int, int]]:
+    """The windows as seen from time ``t`` on (what a plan starting at ``t`` can use): each
+    clipped to start at ``t``, and those then inside another dropped (an interval that ended
+    at ``t`` can leave an empty window at ``t`` beside the one that begins there)."""
+    clipped = {
+        (max(s, t), last)
+        for s, last in zip(windows.starts, windows.lasts, strict=True)
+        if last >= t
+    }
+    return sorted(
+        w for w in clipped if not any(o[0] <= w[0] and w[1] <= o[1] for o in clipped if o != w)
+    )
+
+
+class _StopAfter:
+    """A clock for ``prune``'s deadline: past it after ``reads`` reads."""
+
+    def __init__(self, reads: int) -> None:
+        self.reads = reads
+
+    def __call__(self) -> float:
+        self.reads -= 1
+        return 1.0 if self.reads < 0 else 0.0
+
+
+PART_PRUNES = st.lists(
+    st.tuples(
+        st.sampled_from(["reserve", "block", "slow", "remove", "prune", "read"]),
+        st.sampled_from(["r1", "r2", "h"]),
+        st.sampled_from(sorted(CONFLICTS)),
+        st.integers(0, 50),
+        st.integers(0, 20),
+        st.integers(0, 3),  # clock reads before a prune's deadline passes
+    ),
+    max_size=40,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(PART_PRUNES, st.sampled_from([0, 100]))
+def test_a_prune_stopped_at_its_deadline_changes_nothing_from_now_on(ops, margin):
+    """A store whose prunes stop at a deadline (visiting few timelines, the rest left for the
+    next call) offers the same windows from the prune time on as one pruned in full, never
+    fails to remove an owner, and is the same store once its pruning is finished."""
+    full = ResourceTimelines(CONFLICTS, margin_ms=margin)
+    part = ResourceTimelines(CONFLICTS, margin_ms=margin)
+    now = 0
+    for op, owner, resource, start10, length10, reads in ops:
+        start, end = now + start10 * 100, now + (start10 + length10) * 100
+        for store in (full, part):
+            if op == "reserve":
+                store.reserve(owner, resource, start, end)
+            elif op == "block":
+                store.block(owner, resource, start, end)
+            elif op == "slow":
+                store.slow(owner, resource, start, end)
+            elif op == "remove":
+                store.remove_owner(owner)
+        if op == "prune":
+            now = start  # prune times only move on, as the fleet's clock does
+            full.prune(now)
+            with (
+                patch("services.fleet.timeline._PRUNE_CHECK_EVERY", 1),
+                patch("services.fleet.timeline.time.perf_counter", _StopAfter(reads)),
+            ):
+                part.prune(now, deadline=0.5)
+        for r in CONFLICTS:
+            for slow in (False, True):
+                assert _from(part.windows(r, include_slow=slow), now) == _from(
+                    full.windows(r, include_slow=slow), now
+                )
+    part.prune(now)
+    full.prune(now)
+    assert not part.pruning
+    for r in CONFLICTS:
+        assert part.windows(r, include_slow=True) == full.windows(r, include_slow=True)
+        assert part.windows(r) == full.windows(r)
+    for owner in ("r1", "r2", "h"):
+        assert sorted(part.entries(owner)) == sorted(full.entries(owner))
