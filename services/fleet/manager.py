@@ -142,6 +142,10 @@ class FleetConfig:
     plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
     # lockstep runs must not depend on the machine's speed); a robot that gets no plan within
     # it fails and is retried, instead of a failing search exploring for seconds
+    refuge_expansions: int = 16_000  # the evasive manoeuvre: a robot's refuge searches stop
+    # once they have spent this in all (each search gets plan_expansions / 4, for up to four
+    # route speeds, at up to _EVASION_CANDIDATES refuges: 96,000, and at 800 robots a robot
+    # that found no refuge cost the fleet about a second)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
@@ -574,12 +578,20 @@ class FleetManager:
                 (n for n in self.layout.nodes if n not in excluded),
                 key=lambda n: (distances.get(n, float("inf")), n),
             )[:_EVASION_CANDIDATES]
+        spent = 0
         for goal in candidates:
+            if spent >= self.config.refuge_expansions:
+                break
             try:
                 plan = self.table.submit(
                     self._refuge_request(request, goal), now_ms=self.now_ms, repair=False
                 )
-            except (NoPlan, ReservationConflict):
+            except ReservationConflict:
+                continue
+            except NoPlan as exc:
+                if exc.reason.startswith("start "):
+                    break  # not free where it is: no refuge can help
+                spent += exc.expansions
                 continue
             view.evading = True
             self._send(

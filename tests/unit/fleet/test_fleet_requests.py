@@ -326,6 +326,38 @@ def test_an_evasion_asked_for_its_first_failure_only_stops_there(monkeypatch):
     assert "human:w1" not in fleet.table.timelines.owners()
 
 
+def test_a_robots_refuge_searches_stop_at_their_budget_or_when_it_cannot_leave(monkeypatch):
+    """Refuges are tried nearest first until the searches have spent ``refuge_expansions``
+    in all; a start that is not free fails every refuge alike, so the first says it."""
+    _layout, world, fleet = setup({"r1": "a2"})
+    cycle(world, fleet, 1)
+    budget = fleet.config.refuge_expansions
+    everything: list[str] = []  # the refuges in the order tried, when none stops the search
+    for reason, each, expected in (
+        ("no route in the free time windows", 1, None),  # every refuge is tried
+        ("expansion budget exhausted", budget // 4, 4),  # four searches spend it all
+        ("start 'a2' is not free at 100", 0, 1),
+    ):
+        tried: list[str] = []
+
+        def fail(request, now_ms, repair, reason=reason, each=each, tried=tried):
+            tried.append(request.goal)
+            raise NoPlan(request.owner, reason, each)
+
+        monkeypatch.setattr(fleet.table, "submit", fail)
+        now = world.t_ms
+        evade = pb.EvadeHuman(human_id="w1", windows=windows(["a2"], now, now + 60000))
+        evade.robot_ids.append("r1")
+        reply = request(fleet, world, evade=evade)
+        assert not reply.ok and list(reply.failed) == ["r1"]
+        assert len(tried) == len(set(tried)), "each refuge once"
+        if expected is None:
+            everything = tried
+        else:
+            assert tried == everything[:expected], reason
+    assert len(everything) > 4
+
+
 def test_unknown_things_get_an_explicit_failure():
     _layout, world, fleet = setup({"r1": "a5"})
     reply = request(
