@@ -64,6 +64,7 @@ BUSY_KINDS = (Kind.PHYSICAL, Kind.CONFLICTING, Kind.BLOCK)
 _KINDS = tuple(Kind)
 _CODES = {kind: code for code, kind in enumerate(_KINDS)}
 _PRUNE_CHECK_EVERY = 64  # timelines a deadline-bound prune visits between two clock reads
+_PRUNE_POPS_PER_CHECK = 1024  # expiry entries it takes between two clock reads
 
 
 class Interval(NamedTuple):
@@ -222,6 +223,7 @@ class ResourceTimelines:
         self._unsorted: set[str] = set()
         # Timelines a prune stopped at its deadline has still to visit.
         self._due: set[tuple[str, Kind]] = set()
+        self._popping = False  # a prune stopped taking ended writes from the expiry heap
         self._writes = itertools.count()
 
     # writing -------------------------------------------------------------------------------
@@ -318,18 +320,28 @@ class ResourceTimelines:
         fleet cycle standing still. What is left holds only intervals that have ended, which
         no plan starting now can meet: it costs memory and reading time, not correctness.
 
-        Each call first drops the ended entries of the owner index of every owner with an
-        interval ending by ``before_ms`` (quick, never left for later), then visits due
-        timelines: an interval leaves its owner's entries no later than its timeline, so
-        :meth:`remove_owner` finds every interval its entries name."""
+        Each call first takes the writes that ended from the expiry heap and drops the ended
+        entries of the owner index of every owner they name; only a call that has taken every
+        write ending by ``before_ms`` goes on to visit the due timelines. So an interval leaves
+        its owner's entries no later than its timeline, and :meth:`remove_owner` finds every
+        interval its entries name."""
         expiry, lines, all_busy, entries = self._expiry, self._lines, self._busy, self._entries
         due = self._due
         owners: set[str] = set()
+        clock = time.perf_counter
+        popped = 0
+        pop = heapq.heappop
         while expiry and expiry[0][0] <= before_ms:
-            _end, _n, code, resources, owner = heapq.heappop(expiry)
+            if deadline is not None and not popped % _PRUNE_POPS_PER_CHECK and clock() > deadline:
+                self._popping = True
+                break
+            popped += 1
+            _end, _n, code, resources, owner = pop(expiry)
             kind = _KINDS[code]
             due.update((resource, kind) for resource in resources)
             owners.add(owner)
+        else:
+            self._popping = False
         # An entry goes exactly when its interval does: when it ends by ``before_ms``. A
         # robot's entries are in the order of its plan's steps, whose ends never decrease:
         # the prefix that ended goes (a scan of every entry of every robot was a fifth of
@@ -347,7 +359,8 @@ class ResourceTimelines:
                 del entries[owner]
                 unsorted.discard(owner)
         count = visited = 0
-        clock = time.perf_counter
+        if self._popping:
+            return count  # timelines are visited once every write that ended is taken
         while due:
             if deadline is not None and not visited % _PRUNE_CHECK_EVERY and clock() > deadline:
                 break
@@ -376,8 +389,8 @@ class ResourceTimelines:
 
     @property
     def pruning(self) -> bool:
-        """Whether a prune stopped at its deadline left timelines to visit."""
-        return bool(self._due)
+        """Whether a prune stopped at its deadline left ended writes or timelines to visit."""
+        return self._popping or bool(self._due)
 
     def _add(self, resource: str, kind: Kind, interval: Interval) -> None:
         line = self._lines.get((resource, kind))

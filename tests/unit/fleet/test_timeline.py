@@ -283,7 +283,7 @@ PART_PRUNES = st.lists(
         st.sampled_from(sorted(CONFLICTS)),
         st.integers(0, 50),
         st.integers(0, 20),
-        st.integers(0, 3),  # clock reads before a prune's deadline passes
+        st.integers(0, 12),  # clock reads before a prune's deadline passes
     ),
     max_size=40,
 )
@@ -292,8 +292,8 @@ PART_PRUNES = st.lists(
 @settings(max_examples=150, deadline=None)
 @given(PART_PRUNES, st.sampled_from([0, 100]))
 def test_a_prune_stopped_at_its_deadline_changes_nothing_from_now_on(ops, margin):
-    """A store whose prunes stop at a deadline (visiting few timelines, the rest left for the
-    next call) offers the same windows from the prune time on as one pruned in full, never
+    """A store whose prunes stop at a deadline (taking a few ended writes from the expiry heap
+    and visiting a few timelines, the rest left for the next call) offers the same windows from the prune time on as one pruned in full, never
     fails to remove an owner, and is the same store once its pruning is finished."""
     full = ResourceTimelines(CONFLICTS, margin_ms=margin)
     part = ResourceTimelines(CONFLICTS, margin_ms=margin)
@@ -314,6 +314,7 @@ def test_a_prune_stopped_at_its_deadline_changes_nothing_from_now_on(ops, margin
             full.prune(now)
             with (
                 patch("services.fleet.timeline._PRUNE_CHECK_EVERY", 1),
+                patch("services.fleet.timeline._PRUNE_POPS_PER_CHECK", 1),
                 patch("services.fleet.timeline.time.perf_counter", _StopAfter(reads)),
             ):
                 part.prune(now, deadline=0.5)
