@@ -13,10 +13,14 @@ The real services run as processes over a real router, as ``aisle up`` starts th
 (uvicorn, its own SQLite file) under a site key of their own; the simulator (``--clock
 realtime --speed 1``, workers following ``hap``) starts once the other three are registered
 on its clock. It releases the scenario's orders on the bus at their times, like any order
-source. ``hap`` runs with ``--interrupt near`` (``--interrupt all`` or ``local`` to change
+source. ``hap`` runs with ``--interrupt local`` (``--interrupt all`` or ``near`` to change
 it): with the paper's default every worker replan interrupts and replans *every* robot, 800
 plans on this map for one worker's step aside, which no fleet of this size can absorb in
-real time; ``local`` interrupts only the robots near the worker, not those near their path.
+real time; ``near`` interrupts the robots near the worker or their path, which on this map
+can be 350 robots, released in one request that took the fleet up to 10 s; ``local`` only
+those near the worker (the others meet the worker's windows and are replanned around them).
+At 3e51a4c, one run each: ``local`` planned 574 of 585 orders, each waiting 0.5 s on average
+(5.5 s at most), with 21 encounters; ``near`` 559, 3.2 s (15.8 s), 33 encounters.
 
 A monitor in this process (one more zenoh client) follows the order statuses, every
 ``replan`` event (with its planning latency), the health beacons and the robot states, and
@@ -112,7 +116,7 @@ class Options:
     seed: int = 1
     speed: float = 1.0  # sim seconds per wall second (the soak runs at 10)
     stuck_s: float = 120.0  # a robot holding a job and still for longer (sim s) is stuck
-    interrupt: str = "near"  # hap --interrupt: "near" (the worker or their path), "local", "all"
+    interrupt: str = "local"  # hap --interrupt: "local" (the worker), "near" (or their path), "all"
     steps_per_tick: int = 1  # sim --steps-per-tick: the services act every N 100 ms steps
     out: str = ""  # result file; default benchmarks/results/scale.json
     keep: str = ""  # keep each run's folder (service logs, scenario, layout) under this one
