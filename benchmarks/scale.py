@@ -27,14 +27,21 @@ A monitor in this process (one more zenoh client) follows the order statuses, ev
 samples each service's resident memory from ``/proc`` every ``SAMPLE_S`` seconds.
 
 **Reported** for the run: robots, workers, duration; orders offered, planned (got their
-first plan: ``fetching``), done, failed; the backlog of unplanned jobs (``unplanned``:
-offered, not yet planned, not failed) over time, and its slope over the second half of the
-run (orders per sim minute; the fleet *keeps up* when that slope stays under 2 % of the
-offered rate and under 30 s worth of orders are unplanned at the end); the fleet's own count
-of queued orders next to it; plan latency p50/p95/max of the
-fleet's own plans (the ``latency_us`` of its replan events, the repair step's moved robots
-excluded); the simulator's cycle overruns (cycles whose work ended past the next cycle's
-wall-clock deadline), its worst lateness and the achieved sim seconds per wall second;
+first plan: ``fetching``), done, failed; the orders not yet planned (``unplanned``:
+offered, not yet planned, not failed) over time, and among them those waiting for their
+rack (``waiting_for_rack``: its rack is out on another order, which a robot is fetching,
+carrying or bringing back: no fleet can start them before it is back); the *backlog*, the
+unplanned orders less those waiting for their rack, and its slope over the second half of
+the run (orders per sim minute; the fleet *keeps up* when that slope stays under 2 % of the
+offered rate and under 30 s worth of orders are in the backlog at the end), and the slope of
+all unplanned orders beside it. Orders pick random racks, so the orders waiting for their
+rack grow with the square of the orders in progress (about ``n**2 / (2 * racks)``: 10 of
+585 on the large map), and at 800 robots they were every order left unplanned at the end
+of a run at 3e51a4c. The fleet's own count of queued orders is next to them; plan latency
+p50/p95/max of the fleet's own plans (the ``latency_us`` of its replan events, the repair
+step's moved robots excluded); the simulator's cycle overruns (cycles whose work ended past
+the next cycle's wall-clock deadline), its worst lateness and the achieved sim seconds per
+wall second;
 ticks the fleet skipped to catch up; peak memory (VmHWM) per service and resident memory in
 the middle and at the end of the run (and its growth over the second half); the share of a
 core each service used over the second half (``cpu_share_second_half``); collisions,
@@ -223,6 +230,8 @@ class Monitor:
     stuck_state: dict[str, dict[str, Any]] = field(default_factory=dict)  # as last seen stuck
     reached_ms: dict[tuple[str, int], int] = field(default_factory=dict)  # (order, status) ->
     # sim ms it was first reported: the legs of each job (:meth:`job_legs`)
+    offered_ids: list[str] = field(default_factory=list)  # orders in the order offered
+    rack_of: dict[str, str] = field(default_factory=dict)  # order -> its rack ("" for a SKU)
     _states_ms: int = -(10**9)
 
     def on_message(self, received: Any) -> None:
@@ -241,6 +250,8 @@ class Monitor:
                     self.planned.add(message.order_id)
             elif isinstance(message, pb.Order):
                 self.offered += 1
+                self.offered_ids.append(message.id)
+                self.rack_of[message.id] = message.rack
             elif isinstance(message, pb.Event) and message.WhichOneof("kind") == "replan":
                 replan = message.replan
                 cause = pb.ReplanCause.Name(replan.cause).removeprefix("REPLAN_CAUSE_")
@@ -332,10 +343,31 @@ class Monitor:
                         S.ORDER_STATUS_CODE_RETURNING,
                     )
                 ),
+                "waiting_for_rack": self._waiting_for_rack(),
                 "done": by[S.ORDER_STATUS_CODE_DONE],
                 "failed": by[S.ORDER_STATUS_CODE_FAILED],
                 "unseen": self.offered - len(self.status),
             }
+
+    def _waiting_for_rack(self) -> int:
+        """Unplanned orders whose rack another order holds (planned, not finished)."""
+        ended = (
+            S.ORDER_STATUS_CODE_DONE,
+            S.ORDER_STATUS_CODE_FAILED,
+            S.ORDER_STATUS_CODE_CANCELLED,
+        )
+        out = {
+            self.rack_of[o]
+            for o in self.planned
+            if self.rack_of.get(o) and self.status.get(o) not in ended
+        }
+        return sum(
+            1
+            for o in self.offered_ids
+            if o not in self.planned
+            and self.status.get(o) not in ended
+            and self.rack_of.get(o) in out
+        )
 
 
 _LEGS = {
@@ -578,18 +610,21 @@ def _figures(
     cycles = sim_health.get("cycles", 0)
     half = [r for r in series if r["sim_s"] >= o.duration / 2]
     done_half = [(r["sim_s"], r["done"]) for r in half]
-    backlog_slope = _slope_per_min([(r["sim_s"], r["unplanned"]) for r in half])
+    backlog_slope = _slope_per_min(
+        [(r["sim_s"], r["unplanned"] - r["waiting_for_rack"]) for r in half]
+    )
+    unplanned_slope = _slope_per_min([(r["sim_s"], r["unplanned"]) for r in half])
     completed_rate = None
     if len(done_half) >= 2 and done_half[-1][0] > done_half[0][0]:
         span = done_half[-1][0] - done_half[0][0]
         completed_rate = round((done_half[-1][1] - done_half[0][1]) / span, 3)
     wall = last[0] - first[0] if first and last else 0.0
     sim_factor = round((last[1] - first[1]) / 1000 / wall, 3) if first and last and wall else None
-    final_unplanned = counts["unplanned"]
+    final_backlog = counts["unplanned"] - counts["waiting_for_rack"]
     keeps_up = (
         backlog_slope is not None
         and backlog_slope <= max(1.0, 0.02 * rate * 60)
-        and final_unplanned <= max(10, rate * 30)
+        and final_backlog <= max(10, rate * 30)
     )
     return {
         "robots": robots,
@@ -602,6 +637,7 @@ def _figures(
         "orders": counts,
         "keeps_up": keeps_up,
         "backlog_slope_per_min_second_half": backlog_slope,
+        "unplanned_slope_per_min_second_half": unplanned_slope,
         "plan_latency_ms": {
             "count": len(latencies),
             "p50": _round(_percentile(latencies, 0.50)),
@@ -699,7 +735,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     summary = (
         f"{load['robots']} robots / {load['workers']} workers, {load['duration_s']:.0f} s: "
         f"keeps up {load['keeps_up']}, planned {load['orders']['planned']} of "
-        f"{load['orders']['offered']}, unplanned at end {load['orders']['unplanned']}, "
+        f"{load['orders']['offered']}, unplanned at end {load['orders']['unplanned']} "
+        f"({load['orders']['waiting_for_rack']} waiting for their rack), "
         f"plan p95 {lat['p95']} ms max {lat['max']} ms, "
         f"sim overruns {load['sim']['cycle_overruns']}/{load['sim']['cycles']}"
     )

@@ -103,3 +103,28 @@ def test_proc_cpu_s_reads_this_process_and_none_for_a_gone_one():
     after = proc_cpu_s(os.getpid())
     assert before is not None and after is not None and after >= before > 0
     assert proc_cpu_s(2**22 + 12345) is None
+
+
+def test_an_unplanned_order_waits_for_its_rack_while_another_order_holds_it():
+    monitor = Monitor()
+
+    def offer(order_id: str, rack: str) -> None:
+        monitor.on_message(SimpleNamespace(message=pb.Order(id=order_id, rack=rack)))
+
+    def report(order_id: str, status: int) -> None:
+        monitor.on_message(
+            SimpleNamespace(message=pb.OrderStatus(order_id=order_id, status=status))
+        )
+
+    offer("o1", "R1")
+    report("o1", pb.ORDER_STATUS_CODE_FETCHING)
+    offer("o2", "R1")  # the same rack: out on o1
+    offer("o3", "R2")  # a free rack: the fleet's backlog
+    counts = monitor.counts()
+    assert (counts["unplanned"], counts["waiting_for_rack"]) == (2, 1)
+    report("o1", pb.ORDER_STATUS_CODE_DONE)
+    assert monitor.counts()["waiting_for_rack"] == 0
+    report("o2", pb.ORDER_STATUS_CODE_FETCHING)
+    report("o3", pb.ORDER_STATUS_CODE_FAILED)
+    counts = monitor.counts()
+    assert (counts["unplanned"], counts["waiting_for_rack"]) == (0, 0)

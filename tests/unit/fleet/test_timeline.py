@@ -293,8 +293,9 @@ PART_PRUNES = st.lists(
 @given(PART_PRUNES, st.sampled_from([0, 100]))
 def test_a_prune_stopped_at_its_deadline_changes_nothing_from_now_on(ops, margin):
     """A store whose prunes stop at a deadline (taking a few ended writes from the expiry heap
-    and visiting a few timelines, the rest left for the next call) offers the same windows from the prune time on as one pruned in full, never
-    fails to remove an owner, and is the same store once its pruning is finished."""
+    and visiting a few timelines, the rest left for the next call) offers the same windows
+    from the prune time on as one pruned in full, never fails to remove an owner, and is the
+    same store once its pruning is finished."""
     full = ResourceTimelines(CONFLICTS, margin_ms=margin)
     part = ResourceTimelines(CONFLICTS, margin_ms=margin)
     now = 0
