@@ -6,10 +6,10 @@ and goal-distance tables, hap's k-d trees, the simulator's world. On the MovingA
 allocates plans, steps, timelines and intervals by the hundred thousand; most live for
 seconds, long enough to survive CPython's young generations (collected every 700 net
 allocations by default), so they pile into the oldest, and every time it has grown by a
-quarter a full collection walks every object in the process, the start-up tables included.
-The fleet manager alone in lockstep (``python -m benchmarks fleet_cpu``, 800 robots, 150 s)
-spent 8.0 s of its 53 s of CPU in the collector, 31 full collections of up to 755 ms each, a
-loop standing still each time.
+quarter a full collection walks every object in the process, the start-up tables included:
+in the fleet manager alone in lockstep (``python -m benchmarks fleet_cpu --collector
+default``, 800 robots, 150 s) 13 full collections took 4.2 s, up to 665 ms each, a loop
+standing still each time.
 
 :func:`tune_collector`, called once a service is built:
 
@@ -21,10 +21,12 @@ loop standing still each time.
   being promoted; and the middle one every ``MIDDLE_THRESHOLD`` young collections (not 10),
   so that it stays small and a collection of it stays short.
 
-Measured with the same benchmark, the same plans (digest) either way: 2.4 s in the collector
-instead of 8.0, the longest pause 160 ms instead of 755, 55 instead of 65 ms of CPU per
-plan. The price is up to ``YOUNG_THRESHOLD`` objects of cyclic garbage waiting a little
-longer for their collection.
+Measured with the same benchmark (``python -m benchmarks fleet_cpu``, its ``collector``
+figures), the same plans (digest) either way: 1.35 s in the collector instead of 5.5, the
+longest pause 132 ms instead of 665, 49 instead of 56 ms of the fleet's CPU per plan. The
+price is up to ``YOUNG_THRESHOLD`` objects of cyclic garbage waiting a little longer for
+their collection, and a somewhat higher peak: the fleet's was 1,084 to 1,176 MB in 300 s
+runs at 800 robots with it, 1,083 to 1,098 MB without.
 """
 
 from __future__ import annotations
