@@ -2,7 +2,7 @@
 
 A service builds its big tables once, at start: a large layout's graph, the fleet's route
 and goal-distance tables, hap's k-d trees, the simulator's world. On the MovingAI map with
-800 robots that is over half a million tracked objects, never freed. A running fleet then
+800 robots that is about 400,000 tracked objects in the fleet, never freed. A running fleet then
 allocates plans, steps, timelines and intervals by the hundred thousand; most live for
 seconds, long enough to survive CPython's young generations (collected every 700 net
 allocations by default), so they pile into the oldest, and every time it has grown by a
