@@ -63,6 +63,13 @@ Choices where the notes leave room:
     48 and 36 robots stuck for over two minutes in two runs.
 * **Goals are held, not forever**: a plan holds its goal for ``goal_hold_ms``; a robot that
   is still standing there when fewer than ``hold_refresh_ms`` remain gets its hold extended.
+  A picking station is held for the pick and ``station_hold_ms`` more (its hold is extended
+  when fewer than half of that remain): its robot's return plan is made as soon as the pick
+  is reported done, so a longer hold only keeps the next robot out. Holding a station for
+  the pick and ``goal_hold_ms`` (25 s a visit) let the 40 stations of the large map take
+  1.6 robots a second, fewer than the 1.9 orders a second of the 800-robot benchmark: robots
+  were planned to stations up to 13 minutes ahead, waited for them in the aisles, and by
+  480 s every robot held a delivery and the warehouse stood still.
   Idle robots at chargers keep a rolling reservation of their charger.
 """
 
@@ -133,6 +140,7 @@ class FleetConfig:
     lead_ms: int = 100  # a plan starts this long after the cycle it is made in
     goal_hold_ms: int = 15_000
     hold_refresh_ms: int = 6_000
+    station_hold_ms: int = 3_000  # a station, after the pick (see "Goals are held")
     delay_replan_ms: int = 600  # under the planner's 1 s margin: later, others' plans are hit
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
@@ -240,6 +248,7 @@ class FleetManager:
             n for n, node in layout.nodes.items() if node.kind == NodeKind.STORAGE
         )
         self.chargers = sorted(layout.chargers)
+        self._station_nodes = frozenset(st.node for st in layout.stations.values())
         self.now_ms = 0
         self._pruned_ms = -(10**12)
         self.ignored_states = 0  # robot states of unknown robots or on unknown resources
@@ -969,7 +978,7 @@ class FleetManager:
         elif job.phase == Phase.DELIVER:
             station = self.layout.stations[job.station]
             goal, action = station.node, pb.STEP_ACTION_HOLD
-            hold = int(station.pick_time_s * 1000) + self.config.goal_hold_ms
+            hold = int(station.pick_time_s * 1000) + self.config.station_hold_ms
         else:
             if not job.storage:
                 job.storage = self._free_storage(self.layout.stations[job.station].node)
@@ -1278,7 +1287,10 @@ class FleetManager:
             if not is_lane(view.resource) and view.resource:
                 self._park(view)
             return
-        if plan.end_ms - self.now_ms < self.config.hold_refresh_ms and view.resource == view.goal:
+        refresh_ms = self.config.hold_refresh_ms
+        if view.goal in self._station_nodes:
+            refresh_ms = min(refresh_ms, self.config.station_hold_ms // 2)
+        if plan.end_ms - self.now_ms < refresh_ms and view.resource == view.goal:
             try:
                 self.table.hold_until(view.id, self.now_ms + self.config.goal_hold_ms)
             except ReservationConflict:

@@ -39,7 +39,8 @@ class Run:
         self.fleet = manager or FleetManager(layout, graph=self.world.graph)
         self.fleet.sync_world(self.world.snapshot())
         self.events: list[pb.Event] = []
-        self.all_events: list[pb.Event] = []
+        self.all_events: list[pb.Event] = []  # the world's
+        self.fleet_events: list[pb.Event] = []  # the fleet's (replans)
         self.statuses: dict[str, list[pb.OrderStatus]] = defaultdict(list)
         self.rejected = 0
 
@@ -49,6 +50,7 @@ class Run:
             out = self.fleet.step(self.world.t_ms, self.real_time)
             for status in out.statuses:
                 self.statuses[status.order_id].append(status)
+            self.fleet_events += out.events
             for command in out.commands:
                 self.world.apply_command(command)
             for plan in out.plans:
@@ -124,6 +126,38 @@ def test_a_robot_whose_return_trip_finds_no_plan_is_planned_again(layout):
     assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE, "planned again, and done"
 
 
+def test_robots_follow_each_other_at_a_station_a_pick_and_the_station_hold_apart(layout):
+    # Found at 800 robots: a station was held for the pick and a full goal hold (25 s a visit),
+    # so 40 stations took 1.6 robots a second, under the order rate, and the warehouse jammed.
+    # The next robot is now planned in as soon as the pick and station_hold_ms are over, and
+    # a robot picking on time never has its hold extended into the next one's.
+    orders = [OrderSpec(at_s=0.5, id=f"o{k}", rack=f"R00{k}", station="P3") for k in range(1, 5)]
+    run = Run(layout, few_robots(orders))
+    config = run.fleet.config
+    assert config.station_hold_ms < config.goal_hold_ms
+    run.until(300_000)
+    arrivals = sorted(
+        s.sim_ms
+        for o in orders
+        for s in run.statuses[o.id]
+        if s.status == S.ORDER_STATUS_CODE_AT_STATION
+    )
+    assert len(arrivals) == 4
+    assert all(run.codes(o.id)[-1] == S.ORDER_STATUS_CODE_DONE for o in orders)
+    pick_ms = int(layout.stations["P3"].pick_time_s * 1000)
+    gaps = [b - a for a, b in itertools.pairwise(arrivals)]
+    assert all(gap >= pick_ms for gap in gaps), gaps
+    assert min(gaps) < pick_ms + config.goal_hold_ms, gaps  # not a full goal hold apart
+    assert max(gaps) <= pick_ms + config.station_hold_ms + 5_000, gaps
+    around = [
+        e.replan
+        for e in run.fleet_events
+        if e.HasField("replan") and e.replan.detail.startswith("around ")
+    ]
+    assert not around, "a robot on time at its station made room for nobody"
+    assert run.world.counters.collisions == 0 and run.rejected == 0
+
+
 def test_many_orders_many_robots_no_collision(layout):
     scenario = generate_scenario(layout, 3, robots=12, humans=0, duration_s=240)
     run = Run(layout, scenario)
@@ -132,13 +166,9 @@ def test_many_orders_many_robots_no_collision(layout):
     assert counters.collisions == 0 and counters.rack_violations == 0
     assert run.rejected == 0 and counters.plans_rejected == 0
     assert counters.robot_deliveries >= 15
-    replans = (
-        [e.replan for e in run.all_events if e.HasField("replan")]
-        + [e.replan for e in run.fleet_events]
-        if hasattr(run, "fleet_events")
-        else []
-    )
-    assert isinstance(replans, list)
+    replans = [e.replan for e in run.fleet_events if e.HasField("replan")]
+    assert len(replans) >= 3 * 15, "each delivery's three phases were planned at least"
+    assert all(r.cause != pb.REPLAN_CAUSE_UNSPECIFIED for r in replans)
 
 
 def test_bad_orders_fail_with_a_reason_and_duplicates_are_ignored(layout):
