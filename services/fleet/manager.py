@@ -16,6 +16,12 @@ Choices where the notes leave room:
 * **Assignment**: travel-cost greedy. Orders are taken by priority, then arrival; each goes
   to the available robot (idle, or free and driving home) with the shortest reservation-free
   driving distance to the rack (for a SKU, over every free rack holding it).
+* **Stations**: an order without a station is given the least loaded one when it is
+  assigned, and its delivery goes, once the rack is lifted, to the station the robot would
+  reach first: the later of its driving time there (at top speed) and the end of the
+  station's bookings (robots planned to stand there for a pick). Robots delivering to the
+  station chosen at assignment crossed the 800-robot map from end to end, and stood in line
+  in front of it while nearer stations were free.
 * **When to replan** (each is published as a Replan event with its cause): a new phase of a
   job (``NEW_JOB``); a robot more than ``delay_replan_ms`` late on its plan (``DELAY``, at
   most once per ``delay_replan_ms``; below the planner's 1 s margin, since a robot later than
@@ -79,12 +85,13 @@ import contextlib
 import dataclasses
 import itertools
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from services.common.layout import Layout, NodeKind
+from services.common.layout import Layout, NodeKind, Station
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import ResourceGraph, is_lane
 from services.fleet.distances import DistanceTable, FastMotionModel
@@ -100,7 +107,7 @@ from services.fleet.planner import (
     Step,
     to_timed_plan,
 )
-from services.fleet.timeline import Kind
+from services.fleet.timeline import FOREVER, Kind
 
 log = logging.getLogger("aisle.fleet")
 
@@ -796,6 +803,7 @@ class FleetManager:
         arrived = view.resource == view.goal and view.sim_plan_id == view.plan_id
         if job is not None and job.phase == Phase.FETCH and arrived and view.carried_rack:
             job.phase = Phase.DELIVER
+            job.station = self._station_for(view, job)
             self._status(job, pb.ORDER_STATUS_CODE_DELIVERING)
             self._plan_current(view, job, pb.REPLAN_CAUSE_NEW_JOB)
             return
@@ -1057,6 +1065,7 @@ class FleetManager:
             # was interrupted or rejected as stale just as the lift finished). Planning the
             # lift again could only be rejected ("already loaded"), forever: deliver it.
             job.phase = Phase.DELIVER
+            job.station = self._station_for(view, job)
             self._status(job, pb.ORDER_STATUS_CODE_DELIVERING)
         request = self._request(view, job)
         if request is None:
@@ -1335,6 +1344,36 @@ class FleetManager:
         if self._rack_nodes is None:
             self._rack_nodes = frozenset(self.rack_at)
         return self._rack_nodes
+
+    def _station_for(self, view: RobotView, job: Job) -> str:
+        """The station a robot that has lifted its rack delivers to (see "Stations"): the
+        order's, else the one it would reach first: the later of its driving time there and
+        the end of the station's bookings."""
+        if job.order.station:
+            return job.order.station
+        here = view.heading_to if is_lane(view.resource) else view.resource
+        ms_per_m = 1000 / self.layout.robot.max_speed
+        best: tuple[float, float, str] | None = None
+        for station_id, station in sorted(self.layout.stations.items()):
+            distance = self._distances_to(station.node).get(here, math.inf)
+            if distance == math.inf:
+                continue
+            arrival = max(self.now_ms + distance * ms_per_m, self._booked_until(station))
+            if best is None or (arrival, distance, station_id) < best:
+                best = (arrival, distance, station_id)
+        return best[2] if best is not None else job.station
+
+    def _booked_until(self, station: Station) -> int:
+        """When the last robot booked to stand on ``station`` for a pick leaves it (now if
+        none): robots passing over the station node are not bookings."""
+        pick_ms = int(station.pick_time_s * 1000)
+        until = self.now_ms
+        for interval in self.table.timelines.overlapping(
+            station.node, self.now_ms, FOREVER, _PHYSICAL
+        ):
+            if interval.end - interval.start >= pick_ms:
+                until = max(until, interval.end)
+        return until
 
     def _least_loaded_station(self) -> str:
         load = {s: 0 for s in self.layout.stations}

@@ -158,6 +158,38 @@ def test_robots_follow_each_other_at_a_station_a_pick_and_the_station_hold_apart
     assert run.world.counters.collisions == 0 and run.rejected == 0
 
 
+def _delivered_to(run: Run, order_id: str) -> str:
+    (status,) = [
+        s for s in run.statuses[order_id] if s.status == S.ORDER_STATUS_CODE_AT_STATION
+    ]
+    return status.station
+
+
+def test_a_delivery_goes_to_the_station_it_reaches_first(layout):
+    # The station is chosen when the rack is lifted: the nearest, unless its bookings end
+    # later than another station can be reached. Chosen by count at assignment, deliveries
+    # crossed the 800-robot map from end to end and waited in line in front of the stations.
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="low", rack="R001")]))
+    run.until(150_000)
+    assert run.codes("low")[-1] == S.ORDER_STATUS_CODE_DONE
+    assert _delivered_to(run, "low") == "P1"  # rack at y = 4, P1 at y = 5
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="high", rack="R127")]))
+    run.until(150_000)
+    assert _delivered_to(run, "high") == "P5"  # rack at y = 17, P5 at y = 13
+    delivering = [s for s in run.statuses["high"] if s.status == S.ORDER_STATUS_CODE_DELIVERING]
+    assert delivering[0].station == "P5", "the status says where it goes"
+
+
+def test_deliveries_lifted_together_spread_over_the_stations_near_them(layout):
+    orders = [OrderSpec(at_s=0.5, id=f"o{k}", rack=f"R00{k}") for k in range(1, 5)]
+    run = Run(layout, few_robots(orders))
+    run.until(300_000)
+    assert all(run.codes(o.id)[-1] == S.ORDER_STATUS_CODE_DONE for o in orders)
+    stations = [_delivered_to(run, o.id) for o in orders]
+    assert len(set(stations)) >= 2, stations  # not four in line at P1
+    assert "P5" not in stations, stations  # the farthest from y = 4: none sent across
+
+
 def test_many_orders_many_robots_no_collision(layout):
     scenario = generate_scenario(layout, 3, robots=12, humans=0, duration_s=240)
     run = Run(layout, scenario)
