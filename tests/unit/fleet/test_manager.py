@@ -159,9 +159,7 @@ def test_robots_follow_each_other_at_a_station_a_pick_and_the_station_hold_apart
 
 
 def _delivered_to(run: Run, order_id: str) -> str:
-    (status,) = [
-        s for s in run.statuses[order_id] if s.status == S.ORDER_STATUS_CODE_AT_STATION
-    ]
+    (status,) = [s for s in run.statuses[order_id] if s.status == S.ORDER_STATUS_CODE_AT_STATION]
     return status.station
 
 
