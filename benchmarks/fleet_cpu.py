@@ -2,7 +2,7 @@
 
 **Setup.** The scale benchmark's scenario (:mod:`benchmarks.scale`: the MovingAI map
 ``warehouse-20-40-10-2-2`` with a charger per robot, ``robots`` robots, 10 workers walking
-their own assignments, Poisson orders at ``robots / JOB_CYCLE_S`` per second, seed 1), but no
+their own assignments, Poisson orders at :func:`benchmarks.scale.default_rate`, seed 1), but no
 bus and no other service: a :class:`~services.sim.world.World` and a
 :class:`~services.fleet.manager.FleetManager` stepped together in one process, as the
 services are in lockstep (``tests/unit/fleet/test_manager.py`` does the same at small
@@ -23,7 +23,9 @@ runs with the real-time allowances (no cycle budget), ``--commit-ms`` (default
 again (0: planned from where it was seen, as before that allowance). ``collector``: the
 garbage collector's time and longest pause per generation, with it tuned as the services
 run it (:mod:`services.common.heap`) or, ``--collector default``, with CPython's defaults.
-``job_legs_s``: how long the jobs took, leg by leg (:func:`benchmarks.scale.job_legs`); a
+Each window also counts the orders done by its end and the deliveries under way then
+(``done``, ``delivering``): the warehouse's throughput, and where it piles up. ``job_legs_s``:
+how long the jobs took, leg by leg (:func:`benchmarks.scale.job_legs`); a
 run of 1,500 s at 100 robots measures the job cycle that :data:`benchmarks.scale.JOB_CYCLE_S`
 assumes. **Baseline in
 the same run**: the same at ``baseline_robots`` robots (default 50).
@@ -46,15 +48,17 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.common import calibrate, parse_dataclass_options, write_result
-from benchmarks.scale import JOB_CYCLE_S, build_layout, job_legs, scale_scenario
+from benchmarks.scale import build_layout, default_rate, job_legs, scale_scenario
 from services.common.heap import tune_collector
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.fleet.jobs import Phase
 from services.fleet.manager import FleetManager, RealTime
 from services.sim.world import World
 
 NAME = "fleet_cpu"
 WINDOW_S = 30.0
 """Sim seconds per CPU window."""
+DONE = pb.ORDER_STATUS_CODE_DONE
 
 
 @dataclass(frozen=True)
@@ -108,7 +112,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     """Step a world and a fleet manager together for ``options.duration`` sim seconds."""
     workdir.mkdir(parents=True, exist_ok=True)
     _layout_path, layout = build_layout(options.layout, robots, workdir)
-    rate = robots / JOB_CYCLE_S
+    rate = default_rate(robots)
     scenario = scale_scenario(layout, robots, options.workers, options.duration, options.seed, rate)
     world = World(layout, scenario)
     fleet = FleetManager(layout, graph=world.graph)
@@ -161,11 +165,16 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
                     "cpu_s": round(window_cpu, 2),
                     "cpu_per_sim_s": round(window_cpu / WINDOW_S, 3),
                     "plans": fleet.plans_made - window_plans,
+                    # The orders done so far and those on their way to a station now.
+                    "done": sum(1 for _order, code in reached if code == DONE),
+                    "delivering": sum(
+                        1 for job in fleet.open_orders() if job.phase == Phase.DELIVER
+                    ),
                 }
             )
             print(
                 f"fleet_cpu: {robots} robots, sim {world.t_ms / 1000:.0f} s, "
-                f"fleet CPU {cpu:.1f} s, plans {fleet.plans_made}",
+                f"fleet CPU {cpu:.1f} s, plans {fleet.plans_made}, done {windows[-1]['done']}",
                 flush=True,
             )
             window_cpu, window_plans = 0.0, fleet.plans_made

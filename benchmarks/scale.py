@@ -4,8 +4,9 @@
 (340 x 164 cells, 54,756 nodes, 16,000 racks) with ``STATIONS`` picking stations and one
 charger per robot; a scenario with ``robots`` robots on the chargers, ``workers`` workers and
 a Poisson stream of orders for random racks at ``rate`` orders per second (default
-``robots / JOB_CYCLE_S``: what the robots can carry, a job taking ``JOB_CYCLE_S`` s from
-assignment to done on this map, as measured). ``--layout default`` runs the same on the
+:func:`default_rate`: ``LOAD`` times what the robots can carry, ``robots / JOB_CYCLE_S``, a
+job taking ``JOB_CYCLE_S`` s from assignment to done on this map, as measured at 100
+robots). ``--layout default`` runs the same on the
 shipped layout (for the short smoke variant).
 
 The real services run as processes over a real router, as ``aisle up`` starts them: an
@@ -58,8 +59,8 @@ order rate against the completed one.
 --baseline-robots 0`` (an hour of sim time in six minutes; ``tests/integration/
 test_load_benchmarks.py`` has it as a slow test and a short variant).
 
-Run: ``python -m benchmarks scale`` (800 robots, 10 workers, 300 s, baseline 50 robots:
-about 12 minutes), or ``python -m benchmarks.scale --robots 200 --duration 120`` for a
+Run: ``python -m benchmarks scale`` (800 robots, 10 workers, 900 s, baseline 50 robots:
+about 35 minutes), or ``python -m benchmarks.scale --robots 200 --duration 120`` for a
 variant; every option also reads ``AISLE_SCALE_<OPTION>`` from the environment (e.g.
 ``AISLE_SCALE_ROBOTS=400``). Writes ``benchmarks/results/scale.json`` (``--out`` elsewhere).
 """
@@ -97,6 +98,12 @@ LARGE_MAP = Path(
 )
 STATIONS = 40
 """Picking stations on the large map (10 s per pick: at most 4 orders per second)."""
+LOAD = 0.6
+"""The share of what the robots can carry that the default rate offers (1.14 orders a second
+at 800 robots). At 1.0 (1.9 a second) every robot held a job by about 480 s, before this
+round's station fixes (a 900 s run finished 9 orders) and, in lockstep, after them: at 800
+robots a job takes longer than at 100, the deliveries waiting for each other in front of
+the stations."""
 JOB_CYCLE_S = 420.0
 """Seconds a job takes on the large map, for the default order rate: assignment to done
 took 416 s on average (p50 415 s, 267 jobs) in ``python -m benchmarks.fleet_cpu --robots 100
@@ -116,8 +123,8 @@ class Options:
 
     robots: int = 800
     workers: int = 10
-    duration: float = 300.0
-    rate: float = 0.0  # orders per second; 0: robots / JOB_CYCLE_S
+    duration: float = 900.0  # past one job cycle: racks come back, robots take new jobs
+    rate: float = 0.0  # orders per second; 0: default_rate(robots)
     baseline_robots: int = 50  # 0: no baseline run
     layout: str = "large"  # "large" (MovingAI) or "default"
     seed: int = 1
@@ -433,6 +440,11 @@ def _slope_per_min(points: list[tuple[float, float]]) -> float | None:
 # --------------------------------------------------------------------------- one run
 
 
+def default_rate(robots: int) -> float:
+    """The default order rate, orders per second: ``LOAD`` times what ``robots`` can carry."""
+    return LOAD * robots / JOB_CYCLE_S
+
+
 def build_layout(kind: str, robots: int, workdir: Path) -> tuple[Path, Layout]:
     """The run's layout file: the large imported map (a charger per robot) or the default."""
     if kind == "default":
@@ -473,7 +485,7 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     """Run the whole stack once with ``robots`` robots; the measured figures."""
     workdir.mkdir(parents=True, exist_ok=True)
     layout_path, layout = build_layout(options.layout, robots, workdir)
-    rate = options.rate * robots / options.robots if options.rate else robots / JOB_CYCLE_S
+    rate = options.rate * robots / options.robots if options.rate else default_rate(robots)
     scenario = scale_scenario(
         layout, robots, options.workers, options.duration, options.seed, rate, str(layout_path)
     )

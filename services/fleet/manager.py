@@ -147,7 +147,7 @@ class FleetConfig:
     lead_ms: int = 100  # a plan starts this long after the cycle it is made in
     goal_hold_ms: int = 15_000
     hold_refresh_ms: int = 6_000
-    station_hold_ms: int = 3_000  # a station, after the pick (see "Goals are held")
+    station_hold_ms: int = 6_000  # a station, after the pick (see "Goals are held")
     delay_replan_ms: int = 600  # under the planner's 1 s margin: later, others' plans are hit
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections import defaultdict
 
@@ -126,14 +127,20 @@ def test_a_robot_whose_return_trip_finds_no_plan_is_planned_again(layout):
     assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE, "planned again, and done"
 
 
-def test_robots_follow_each_other_at_a_station_a_pick_and_the_station_hold_apart(layout):
+@pytest.mark.parametrize("station_hold_ms", [None, 3_000])
+def test_robots_follow_each_other_at_a_station_a_pick_and_the_station_hold_apart(
+    layout, station_hold_ms
+):
     # Found at 800 robots: a station was held for the pick and a full goal hold (25 s a visit),
     # so 40 stations took 1.6 robots a second, under the order rate, and the warehouse jammed.
     # The next robot is now planned in as soon as the pick and station_hold_ms are over, and
-    # a robot picking on time never has its hold extended into the next one's.
+    # a robot picking on time never has its hold extended into the next one's (with a hold
+    # shorter than hold_refresh_ms too).
     orders = [OrderSpec(at_s=0.5, id=f"o{k}", rack=f"R00{k}", station="P3") for k in range(1, 5)]
-    run = Run(layout, few_robots(orders))
-    config = run.fleet.config
+    config = manager_module.FleetConfig()
+    if station_hold_ms is not None:
+        config = dataclasses.replace(config, station_hold_ms=station_hold_ms)
+    run = Run(layout, few_robots(orders), manager=FleetManager(layout, config))
     assert config.station_hold_ms < config.goal_hold_ms
     run.until(300_000)
     arrivals = sorted(
@@ -149,10 +156,11 @@ def test_robots_follow_each_other_at_a_station_a_pick_and_the_station_hold_apart
     assert all(gap >= pick_ms for gap in gaps), gaps
     assert min(gaps) < pick_ms + config.goal_hold_ms, gaps  # not a full goal hold apart
     assert max(gaps) <= pick_ms + config.station_hold_ms + 5_000, gaps
+    station_node = layout.stations["P3"].node
     around = [
         e.replan
         for e in run.fleet_events
-        if e.HasField("replan") and e.replan.detail.startswith("around ")
+        if e.HasField("replan") and e.replan.detail.endswith(f" at {station_node}")
     ]
     assert not around, "a robot on time at its station made room for nobody"
     assert run.world.counters.collisions == 0 and run.rejected == 0
