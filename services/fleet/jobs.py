@@ -1,8 +1,9 @@
 """Orders, jobs and their life cycle (pure: no zenoh).
 
 An order names a rack, or a SKU (any rack holding it will do), and optionally a picking
-station (else the least loaded one). It becomes a *job* for one robot, which goes through
-the phases of the paper's planner:
+station (else the least loaded one when it is assigned, and, once its rack is lifted, the
+station the robot would reach first: see :mod:`services.fleet.manager`). It becomes a
+*job* for one robot, which goes through the phases of the paper's planner:
 
 ==========  ===============================================  ========================
 phase       the robot's plan                                 order status

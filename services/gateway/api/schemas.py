@@ -44,7 +44,10 @@ class OrderIn(BaseModel):
     sku: str | None = Field(None, min_length=1, max_length=128, description="a SKU")
     quantity: int = Field(1, ge=1, le=1_000_000, description="units of the SKU")
     station: str | None = Field(
-        None, min_length=1, max_length=128, description="a station id; default: least loaded"
+        None,
+        min_length=1,
+        max_length=128,
+        description="a station id; default: the one the robot reaches first",
     )
     priority: int = Field(0, ge=-1000, le=1000, description="higher goes first")
 
