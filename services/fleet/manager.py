@@ -815,10 +815,7 @@ class FleetManager:
         ):
             self._status(job, pb.ORDER_STATUS_CODE_AT_STATION)
         if job is not None and job.phase == Phase.RETURN and arrived and not view.carried_rack:
-            self._finish_job(job, view)
-            if not job.cancelled:
-                self._status(job, pb.ORDER_STATUS_CODE_DONE)
-            self._go_home(view)
+            self._complete(job, view)
             return
         if view.mode == "free" and arrived and view.goal in self.layout.chargers:
             view.mode = "idle"
@@ -1067,6 +1064,13 @@ class FleetManager:
             job.phase = Phase.DELIVER
             job.station = self._station_for(view, job)
             self._status(job, pb.ORDER_STATUS_CODE_DELIVERING)
+        if self._returned(view, job):
+            # The rack stands in storage, but the end of its return plan went unseen (the
+            # robot was replanned around another one as the set-down finished). Planning the
+            # set-down again could only be rejected ("not loaded"), forever: a robot at 800
+            # robots was, 24 times in four minutes. The job is done: go home.
+            assert job is not None
+            return self._complete(job, view)
         request = self._request(view, job)
         if request is None:
             return False
@@ -1306,10 +1310,10 @@ class FleetManager:
                 # Someone was planned through the node this robot still stands on.
                 self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
 
-    def _go_home(self, view: RobotView) -> None:
+    def _go_home(self, view: RobotView) -> bool:
         view.mode = "free"
         view.job = ""
-        self._plan_current(view, None, pb.REPLAN_CAUSE_NEW_JOB)
+        return self._plan_current(view, None, pb.REPLAN_CAUSE_NEW_JOB)
 
     # job helpers ---------------------------------------------------------------------------
     def _rack_delivered(self, robot_id: str) -> None:
@@ -1324,6 +1328,25 @@ class FleetManager:
         if not job.cancelled:
             self._status(job, pb.ORDER_STATUS_CODE_RETURNING)
         self._plan_current(view, job, pb.REPLAN_CAUSE_NEW_JOB)
+
+    def _returned(self, view: RobotView, job: Job | None) -> bool:
+        """Whether the robot's job is a return whose rack the robot has set down in its
+        storage node (seen in the robot's states, whatever became of the plan)."""
+        return (
+            job is not None
+            and job.phase == Phase.RETURN
+            and not view.carried_rack
+            and bool(job.storage)
+            and self.rack_node.get(job.rack) == job.storage
+        )
+
+    def _complete(self, job: Job, view: RobotView) -> bool:
+        """The rack is back in storage: the order is done and the robot goes home (False:
+        no plan home was found; it is retried)."""
+        self._finish_job(job, view)
+        if not job.cancelled:
+            self._status(job, pb.ORDER_STATUS_CODE_DONE)
+        return self._go_home(view)
 
     def _finish_job(self, job: Job, view: RobotView) -> None:
         job.phase = Phase.DONE

@@ -355,6 +355,37 @@ def test_a_robot_found_loaded_after_an_interruption_goes_on_to_deliver(layout):
     assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
 
 
+def test_a_robot_found_unloaded_in_storage_after_an_interruption_is_done(layout):
+    """Its return plan's end went unseen (found at 800 robots: a robot replanned as its
+    set-down finished, planned to set down again, rejected "not loaded", 24 times in four
+    minutes). Plans reach the simulator 0.3 s after they are made, as in real time: a plan
+    to set down where the robot stands is then tried at once, and rejected."""
+    orders = [OrderSpec(at_s=0.5, id="o1", rack="R001")]
+    real_time = RealTime(budget_s=None)
+    run = Run(layout, few_robots(orders, robots=2), real_time=real_time)
+    while run.codes("o1")[-1:] != [S.ORDER_STATUS_CODE_RETURNING]:
+        run.until(run.world.t_ms + 100)
+    world, fleet = run.world, run.fleet
+    robot = fleet.jobs["o1"].robot
+    while world.robots[robot].carried_rack:  # the world goes on, the fleet's view goes stale
+        world.step()
+    storage = world.rack_node["R001"]
+    fleet._interrupt(fleet.robots[robot])  # e.g. a plan rejected as stale
+    in_flight: list[tuple[int, pb.TimedPlan]] = []
+    rejected = 0
+    while world.t_ms < 100_000:
+        fleet.observe(world.robot_states(), run.events)
+        out = fleet.step(world.t_ms, real_time)
+        for status in out.statuses:
+            run.statuses[status.order_id].append(status)
+        in_flight, count = _apply_late(run, out, in_flight, delay_steps=3)
+        rejected += count + sum(e.HasField("plan_rejected") for e in run.events)
+    assert rejected == 0
+    assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
+    assert world.rack_node["R001"] == storage, "the rack stays where it was set down"
+    assert world.robots[robot].node in layout.chargers, "and the robot went home"
+
+
 def test_the_rack_nodes_follow_the_racks_as_robots_carry_them(layout):
     orders = [OrderSpec(at_s=0.5, id="o1", rack="R001")]
     run = Run(layout, few_robots(orders, robots=2))
