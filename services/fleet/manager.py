@@ -107,7 +107,7 @@ from services.fleet.planner import (
     Step,
     to_timed_plan,
 )
-from services.fleet.timeline import FOREVER, Kind
+from services.fleet.timeline import BUSY_KINDS, FOREVER, Kind
 
 log = logging.getLogger("aisle.fleet")
 
@@ -1232,7 +1232,12 @@ class FleetManager:
         except ReservationConflict as exc:  # a held robot's place: they stand too close
             log.warning(
                 "cannot reserve where a robot stands",
-                extra={"robot": view.id, "resource": resource, "detail": str(exc)},
+                extra={
+                    "robot": view.id,
+                    "resource": resource,
+                    "detail": str(exc),
+                    "taken_by": self._holders(resource, start, end, exclude=view.id),
+                },
             )
             for old in (*victims.values(), previous):
                 if old is not None:
@@ -1252,6 +1257,19 @@ class FleetManager:
                 )
         finally:
             self._holding -= 1
+
+    def _holders(self, resource: str, start: int, end: int, exclude: str) -> list[str]:
+        """Who keeps ``resource`` taken in ``[start, end)``, for the log: owner, timeline,
+        from when, and for a robot whether it is held and where it is."""
+        found = []
+        for kind in BUSY_KINDS:
+            for interval in self.table.timelines.overlapping(resource, start, end, (kind,)):
+                if interval.owner == exclude:
+                    continue
+                other = self.robots.get(interval.owner)
+                where = f" held={other.held} at={other.resource}" if other is not None else ""
+                found.append(f"{interval.owner} {kind} from={interval.start}{where}")
+        return sorted(set(found))[:6]
 
     def _stand_firm(self, view: RobotView, cause: int) -> None:
         """The robot stays where it physically is for now: stop it, reserve its resource,

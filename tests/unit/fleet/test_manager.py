@@ -646,3 +646,21 @@ def test_a_robot_standing_while_late_is_planned_from_where_it_stands(layout):
     assert driving is not None, "a robot driving its plan keeps steps of it"
     driving.delay_ms, driving.motion = 1500, pb.MOTION_STATE_BLOCKED
     assert run.fleet._committed(driving, None) == ()
+
+
+def test_a_place_held_by_a_held_robot_is_not_taken_and_the_log_says_by_whom(layout, caplog):
+    """A robot reported where a held robot's reservation is: the held robot keeps it (only
+    the human-aware planner moves it), and the warning names who holds the place."""
+    run = Run(layout, few_robots([], robots=2))
+    run.until(2_000)
+    fleet = run.fleet
+    first, second = (fleet.robots[r] for r in sorted(fleet.robots))
+    second.held = True
+    place = second.resource
+    with caplog.at_level("WARNING", logger="aisle.fleet"):
+        fleet._hold_place(first, place)
+    assert fleet.table.plans[second.id].steps[0].resource == place, "the held robot keeps it"
+    (record,) = [
+        r for r in caplog.records if r.getMessage() == "cannot reserve where a robot stands"
+    ]
+    assert any(h.startswith(f"{second.id} physical") and "held=True" in h for h in record.taken_by)
