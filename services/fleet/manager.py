@@ -1206,14 +1206,19 @@ class FleetManager:
         """Reserve ``resource`` for a robot that is physically there now. Humans' windows do
         not bind it (where a robot *is* is a fact; the human-aware planner moves it), and
         neither do other robots' plans: robots planned through the place are replanned
-        around it (the robot there wins; a plan through it would drive into it)."""
+        around it (the robot there wins; a plan through it would drive into it).
+
+        The robots looked for are those holding the place until the hold's end *and its
+        clearance margin*, the span the table checks: looked for until the end only, a plan
+        through the place in that last second (a minute ahead) kept the robot standing there
+        unreserved, and other robots were planned into it (half of the 230 times a place
+        could not be reserved in a 900 s run at 800 robots). Held robots are not moved (the
+        human-aware planner moves them: an evasion may pass here); the place is then held
+        until the first of them comes, if that is later than now."""
         start, end = self.now_ms, self.now_ms + self.config.park_ms
+        margin = self.table.config.margin_ms
         humans = frozenset(o for o in self.table.timelines.owners() if o.startswith("human:"))
-        request = PlanRequest(
-            view.id, resource, resource, start, goal_hold_ms=end - start, ignore_owners=humans
-        )
-        steps = (Step(resource, start, end, pb.STEP_ACTION_HOLD),)
-        plan = Plan(view.id, steps, start, start, FreeOptimum.known(0), 0, request)
+        plan = self._place_plan(view.id, resource, start, end, humans)
         previous = self.table.release(view.id)
         try:
             self.table.reserve(plan)
@@ -1222,28 +1227,44 @@ class FleetManager:
             pass
         victims = {
             owner: self.table.plans[owner]
-            for owner in self._owners_near(resource, start, end, exclude=view.id)
+            for owner in self._owners_near(resource, start, end + margin, exclude=view.id)
             if owner in self.robots and not self.robots[owner].held
         }
         for owner in victims:
             self.table.release(owner)
         try:
             self.table.reserve(plan)
-        except ReservationConflict as exc:  # a held robot's place: they stand too close
+        except ReservationConflict as exc:
+            taken_from = min(
+                (
+                    interval.start
+                    for interval in self.table.timelines.overlapping(resource, start, end + margin)
+                    if interval.owner != view.id and interval.owner not in humans
+                ),
+                default=start,
+            )
+            short = self._place_plan(view.id, resource, start, taken_from - margin, humans)
+            held_until = ""
+            if taken_from - margin > start:
+                with contextlib.suppress(ReservationConflict):
+                    self.table.reserve(short)
+                    held_until = str(taken_from - margin)
             log.warning(
                 "cannot reserve where a robot stands",
                 extra={
                     "robot": view.id,
                     "resource": resource,
                     "detail": str(exc),
-                    "taken_by": self._holders(resource, start, end, exclude=view.id),
+                    "taken_by": self._holders(resource, start, end + margin, exclude=view.id),
+                    "held_until": held_until,
                 },
             )
-            for old in (*victims.values(), previous):
-                if old is not None:
-                    with contextlib.suppress(ReservationConflict):
-                        self.table.reserve(old)
-            return
+            if not held_until:
+                for old in (*victims.values(), previous):
+                    if old is not None:
+                        with contextlib.suppress(ReservationConflict):
+                            self.table.reserve(old)
+                return
         if self._holding > 2:  # a cascade: stop the others; they are planned next cycle
             for owner in sorted(victims):
                 self._drop_plan(self.robots[owner], f"released for {view.id} at {resource}")
@@ -1257,6 +1278,18 @@ class FleetManager:
                 )
         finally:
             self._holding -= 1
+
+    @staticmethod
+    def _place_plan(
+        owner: str, resource: str, start: int, end: int, ignore: frozenset[str]
+    ) -> Plan:
+        """A plan holding ``resource`` for ``owner`` during ``[start, end)`` (humans'
+        windows, ``ignore``, not binding it)."""
+        request = PlanRequest(
+            owner, resource, resource, start, goal_hold_ms=end - start, ignore_owners=ignore
+        )
+        steps = (Step(resource, start, end, pb.STEP_ACTION_HOLD),)
+        return Plan(owner, steps, start, start, FreeOptimum.known(0), 0, request)
 
     def _holders(self, resource: str, start: int, end: int, exclude: str) -> list[str]:
         """Who keeps ``resource`` taken in ``[start, end)``, for the log: owner, timeline,

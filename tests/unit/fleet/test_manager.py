@@ -12,7 +12,7 @@ from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import is_lane
 from services.fleet import manager as manager_module
-from services.fleet.manager import FleetManager, Outbox, RealTime
+from services.fleet.manager import FleetManager, Outbox, RealTime, RobotView
 from services.fleet.planner import NoPlan
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
 from services.sim.world import World
@@ -646,6 +646,54 @@ def test_a_robot_standing_while_late_is_planned_from_where_it_stands(layout):
     assert driving is not None, "a robot driving its plan keeps steps of it"
     driving.delay_ms, driving.motion = 1500, pb.MOTION_STATE_BLOCKED
     assert run.fleet._committed(driving, None) == ()
+
+
+def _two_idle_robots(layout) -> tuple[FleetManager, RobotView, RobotView]:
+    run = Run(layout, few_robots([], robots=2))
+    run.until(2_000)
+    fleet = run.fleet
+    first, second = (fleet.robots[r] for r in sorted(fleet.robots))
+    return fleet, first, second
+
+
+def _through(fleet: FleetManager, robot: RobotView, place: str, after_ms: int) -> None:
+    """Give ``robot`` a plan that holds ``place`` for half a second, ``after_ms`` from now."""
+    start = fleet.now_ms + after_ms
+    fleet.table.release(robot.id)
+    fleet.table.reserve(fleet._place_plan(robot.id, place, start, start + 500, frozenset()))
+
+
+def test_a_plan_through_a_place_in_its_holds_last_second_makes_room(layout, caplog):
+    """The table checks a hold with its clearance margin: a plan through the place in that
+    last second (here 0.2 s after the park ends) is moved too, not left to keep the robot
+    standing there unreserved."""
+    fleet, first, second = _two_idle_robots(layout)
+    place, now, park = first.resource, fleet.now_ms, fleet.config.park_ms
+    fleet.table.release(first.id)  # it stands there unreserved (its reservations ran out)
+    _through(fleet, second, place, park + 200)
+    with caplog.at_level("WARNING", logger="aisle.fleet"):
+        fleet._hold_place(first, place)
+    (step,) = fleet.table.plans[first.id].steps
+    assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + park)
+    assert all(s.resource != place for s in fleet.table.plans[second.id].steps), "moved"
+    assert not [r for r in caplog.records if r.getMessage().startswith("cannot reserve")]
+
+
+def test_a_place_a_held_robots_plan_passes_later_is_held_until_then(layout, caplog):
+    """A held robot's plan (an evasion the human-aware planner asked for) passes the place
+    in 20 s: it is not moved, and the robot standing there holds the place until then."""
+    fleet, first, second = _two_idle_robots(layout)
+    place, now, margin = first.resource, fleet.now_ms, fleet.table.config.margin_ms
+    second.held = True
+    fleet.table.release(first.id)  # it stands there unreserved (its reservations ran out)
+    _through(fleet, second, place, 20_000)
+    with caplog.at_level("WARNING", logger="aisle.fleet"):
+        fleet._hold_place(first, place)
+    (step,) = fleet.table.plans[first.id].steps
+    assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + 20_000 - margin)
+    assert fleet.table.plans[second.id].steps[0].enter_ms == now + 20_000, "not moved"
+    (record,) = [r for r in caplog.records if r.getMessage().startswith("cannot reserve")]
+    assert record.held_until == str(now + 20_000 - margin)
 
 
 def test_a_place_held_by_a_held_robot_is_not_taken_and_the_log_says_by_whom(layout, caplog):
