@@ -697,6 +697,7 @@ def _figures(
                 "busy_robots",
                 "short_cycles",
                 "deferred_robots",
+                "urgent_robots",
                 "withdrawn_plans",
                 "plans_kept_ahead",
                 "held_robots",

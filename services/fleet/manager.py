@@ -269,6 +269,7 @@ class FleetManager:
         self._next_robot = 0  # where the next cycle starts (a budgeted cycle's round-robin)
         self.deferred_robots = 0  # robots a budgeted cycle did not reach, summed over cycles
         self.short_cycles = 0  # cycles cut short by their budget
+        self.urgent_robots = 0  # late robots a budgeted cycle took first, summed over cycles
         self._plan_ids = itertools.count(1)
         self._event_seq = itertools.count(1)
         self._out = Outbox()
@@ -666,13 +667,25 @@ class FleetManager:
         robots = self._robots()
         count = len(robots)
         first = self._next_robot % count if count else 0
-        for k in range(count):
+        order = [(first + k) % count for k in range(count)]
+        urgent: list[int] = []
+        if robots_until is not None:
+            # Late robots first: past delay_replan_ms a robot runs into places reserved for
+            # others, and waiting for its turn it had been 1.7 to 2.4 s late in each of the
+            # five collisions of a 900 s run at 800 robots.
+            urgent = [i for i in order if self._urgent(robots[i])]
+            if urgent:
+                chosen = set(urgent)
+                order = urgent + [i for i in order if i not in chosen]
+                self.urgent_robots += len(urgent)
+        for k, index in enumerate(order):
             if robots_until is not None and k and time.perf_counter() > robots_until:
-                self._next_robot = first + k
+                later = order[max(k, len(urgent)) :]
+                self._next_robot = later[0] if later else first
                 self.deferred_robots += count - k
                 self.short_cycles += 1
                 break
-            self._progress(robots[(first + k) % count])
+            self._progress(robots[index])
         self._assign(deadline)
         for view in self._robots():
             self._keep_reserved(view)
@@ -876,6 +889,18 @@ class FleetManager:
         self._plan_current(view, job, pb.REPLAN_CAUSE_RESTART, "standing without a plan")
         return True
 
+    def _urgent(self, view: RobotView) -> bool:
+        """Whether a budgeted cycle takes the robot before the others: it follows a plan and
+        is late enough to be replanned now (see :meth:`_late`; held, failed, interrupted and
+        decommissioned robots wait for something else)."""
+        return (
+            bool(view.plan_id)
+            and not view.held
+            and view.mode in ("busy", "free")
+            and view.delay_ms >= self.config.delay_replan_ms
+            and self.now_ms - view.last_delay_replan_ms >= self.config.delay_replan_ms
+        )
+
     def _late(self, view: RobotView) -> bool:
         """Whether the robot is so late on its plan that it must be replanned now (at most
         once per ``delay_replan_ms``)."""
@@ -1068,7 +1093,7 @@ class FleetManager:
             # The rack stands in storage, but the end of its return plan went unseen (the
             # robot was replanned around another one as the set-down finished). Planning the
             # set-down again could only be rejected ("not loaded"), forever: a robot at 800
-            # robots was, 24 times in four minutes. The job is done: go home.
+            # robots was, 26 times in four minutes. The job is done: go home.
             assert job is not None
             return self._complete(job, view)
         request = self._request(view, job)
@@ -1211,10 +1236,11 @@ class FleetManager:
         The robots looked for are those holding the place until the hold's end *and its
         clearance margin*, the span the table checks: looked for until the end only, a plan
         through the place in that last second (a minute ahead) kept the robot standing there
-        unreserved, and other robots were planned into it (half of the 230 times a place
-        could not be reserved in a 900 s run at 800 robots). Held robots are not moved (the
-        human-aware planner moves them: an evasion may pass here); the place is then held
-        until the first of them comes, if that is later than now."""
+        unreserved, and other robots were planned into it (38 of the 115 times a place could
+        not be reserved in a 900 s run at 800 robots). Held robots are not moved (the
+        human-aware planner releases them); when one's plan (kept from before it was held,
+        its own hold having failed) takes the place later on, the place is held until then
+        and the robot's previous plan given up. Only a place taken now keeps nothing."""
         start, end = self.now_ms, self.now_ms + self.config.park_ms
         margin = self.table.config.margin_ms
         humans = frozenset(o for o in self.table.timelines.owners() if o.startswith("human:"))

@@ -126,6 +126,7 @@ class FleetLoop:
             "plans_kept_ahead": manager.plans_kept_ahead,
             "short_cycles": manager.short_cycles,
             "deferred_robots": manager.deferred_robots,
+            "urgent_robots": manager.urgent_robots,
         }
 
     def run(self) -> int:

@@ -506,6 +506,30 @@ def test_a_budgeted_cycle_defers_robots_to_the_next_and_still_assigns(layout, mo
     assert run.world.counters.collisions == 0 and run.rejected == 0
 
 
+def test_a_budgeted_cycle_takes_a_late_robot_before_the_others(layout, monkeypatch):
+    """A cycle with room for about two robots, the round-robin at the first: the last robot,
+    2 s late on its plan, is still replanned in this cycle (``DELAY``), not when its turn
+    comes: waiting for it, robots 1.7 to 2.4 s late ran into others at 800 robots."""
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R00{i + 1}") for i in range(6)]
+    run = Run(layout, few_robots(orders, robots=6))
+    run.until(8_000)
+    fleet, world = run.fleet, run.world
+    late = max(v.id for v in fleet.robots.values() if v.plan_id and v.sim_plan_id == v.plan_id)
+    states = world.robot_states()
+    for state in states.robots:
+        if state.id == late:
+            state.delay_ms = 2_000
+    fleet.observe(states, [])
+    fleet._next_robot = 0
+    readings = itertools.count()
+    monkeypatch.setattr(manager_module.time, "perf_counter", lambda: float(next(readings)))
+    out = fleet.step(world.t_ms, RealTime(budget_s=2.5))
+    assert fleet.short_cycles == 1, "the budget cut the cycle short"
+    replanned = {e.replan.robot_id: e.replan.cause for e in out.events if e.HasField("replan")}
+    assert replanned.get(late) == pb.REPLAN_CAUSE_DELAY
+    assert fleet.urgent_robots == 1
+
+
 def test_without_a_budget_every_robot_is_moved_on_each_cycle(layout):
     run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
     run.until(60_000)
