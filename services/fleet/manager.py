@@ -39,7 +39,9 @@ Choices where the notes leave room:
     spent (at least one robot and one order per cycle); every robot still keeps its
     reservations. The next cycle starts with the robots not reached (round-robin).
     Whatever a robot waits for (its next phase, a delay replan, a retry) is a condition of
-    its state, checked again each cycle, so deferring it loses nothing. The robots then are
+    its state, checked again each cycle, so deferring it loses nothing; but robots late
+    enough to be replanned go first, before the round-robin (``urgent_robots`` counts
+    them): waiting for their turn, they ran into others' reservations. The robots then are
     planned from states at most a cycle old: an overloaded fleet that worked through every
     robot in one cycle took seconds, and planned robots from where they had been (the
     simulator rejected those plans, which made more work). Orders get their share of each
