@@ -112,7 +112,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     """Step a world and a fleet manager together for ``options.duration`` sim seconds."""
     workdir.mkdir(parents=True, exist_ok=True)
     _layout_path, layout = build_layout(options.layout, robots, workdir)
-    rate = default_rate(robots)
+    rate = default_rate(robots, options.layout)
     scenario = scale_scenario(layout, robots, options.workers, options.duration, options.seed, rate)
     world = World(layout, scenario)
     fleet = FleetManager(layout, graph=world.graph)

@@ -6,8 +6,8 @@ charger per robot; a scenario with ``robots`` robots on the chargers, ``workers`
 a Poisson stream of orders for random racks at ``rate`` orders per second (default
 :func:`default_rate`: ``LOAD`` times what the robots can carry, ``robots / JOB_CYCLE_S``, a
 job taking ``JOB_CYCLE_S`` s from assignment to done on this map, as measured at 100
-robots). ``--layout default`` runs the same on the
-shipped layout (for the short smoke variant).
+robots; on the shipped layout, ``--layout default``, ``JOB_CYCLE_S_DEFAULT``: the soak and
+the short smoke variant).
 
 The real services run as processes over a real router, as ``aisle up`` starts them: an
 ``aisle router`` on a free 127.0.0.1 port, then ``fleet``, ``hap``, ``hir`` and ``gateway``
@@ -49,7 +49,10 @@ core each service used over the second half (``cpu_share_second_half``); collisi
 encounters (a robot's safety stop for a worker within region 1) and deliveries; and
 *stuck robots*: a robot that holds a job (an order it is fetching, delivering or returning)
 and has not moved for more than ``stuck_s`` sim seconds (the longest such stillness is
-reported too). The monitor reads robot states once per sim second.
+reported too). The monitor reads robot states once per sim second. Each sample of the
+series also has the fleet's reservation table sizes from its health beacon
+(``fleet_table``: timelines, owners, intervals, writes pending expiry, timelines due for
+pruning), to tell memory that follows the work in progress from memory that grows with time.
 
 **Baseline in the same run**: the same stack and map at ``baseline_robots`` robots (default
 50) with the order rate scaled in proportion, same duration; and, in each run, the offered
@@ -110,6 +113,11 @@ took 416 s on average (p50 415 s, 267 jobs) in ``python -m benchmarks.fleet_cpu 
 --duration 1500 --baseline-robots 0`` (its ``job_legs_s``: fetching 105 s, delivering and
 the pick 182 s, returning 127 s). It was 300 s, assumed: that offered 1.4 times what the
 robots can carry, so in any run longer than a job the backlog grew whatever the planner."""
+JOB_CYCLE_S_DEFAULT = 80.0
+"""Seconds a job takes on the shipped layout: 76 s on average (p50 67 s, 90 jobs) in the soak
+(``--layout default --robots 20 --workers 1 --speed 10 --duration 3600``) at 29ab5ed. Until
+then the large map's cycle set the soak's rate too: 0.029 orders a second for 20 robots,
+two of them busy on average."""
 SAMPLE_S = 2.0
 """Sampling period of the backlog and memory time series (wall seconds)."""
 SERVICES = ("fleet", "hap", "hir", "gateway")
@@ -124,7 +132,7 @@ class Options:
     robots: int = 800
     workers: int = 10
     duration: float = 900.0  # past one job cycle: racks come back, robots take new jobs
-    rate: float = 0.0  # orders per second; 0: default_rate(robots)
+    rate: float = 0.0  # orders per second; 0: default_rate(robots, layout)
     baseline_robots: int = 50  # 0: no baseline run
     layout: str = "large"  # "large" (MovingAI) or "default"
     seed: int = 1
@@ -440,9 +448,11 @@ def _slope_per_min(points: list[tuple[float, float]]) -> float | None:
 # --------------------------------------------------------------------------- one run
 
 
-def default_rate(robots: int) -> float:
-    """The default order rate, orders per second: ``LOAD`` times what ``robots`` can carry."""
-    return LOAD * robots / JOB_CYCLE_S
+def default_rate(robots: int, layout: str = "large") -> float:
+    """The default order rate, orders per second: ``LOAD`` times what ``robots`` can carry
+    on ``layout`` (``large`` or ``default``: :data:`JOB_CYCLE_S`, :data:`JOB_CYCLE_S_DEFAULT`)."""
+    cycle_s = JOB_CYCLE_S_DEFAULT if layout == "default" else JOB_CYCLE_S
+    return LOAD * robots / cycle_s
 
 
 def build_layout(kind: str, robots: int, workdir: Path) -> tuple[Path, Layout]:
@@ -485,7 +495,11 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     """Run the whole stack once with ``robots`` robots; the measured figures."""
     workdir.mkdir(parents=True, exist_ok=True)
     layout_path, layout = build_layout(options.layout, robots, workdir)
-    rate = options.rate * robots / options.robots if options.rate else default_rate(robots)
+    rate = (
+        options.rate * robots / options.robots
+        if options.rate
+        else default_rate(robots, options.layout)
+    )
     scenario = scale_scenario(
         layout, robots, options.workers, options.duration, options.seed, rate, str(layout_path)
     )
@@ -582,6 +596,9 @@ def _measure(
         row.update(monitor.counts())
         row["fleet_queued"] = fleet.get("queued_orders")
         row["busy_robots"] = fleet.get("busy_robots")
+        row["fleet_table"] = {
+            k.removeprefix("table_"): v for k, v in fleet.items() if k.startswith("table_")
+        }
         for child in children:
             mem = proc_memory_mb(child.proc.pid)
             if "rss" in mem:
@@ -702,6 +719,7 @@ def _figures(
                 "plans_kept_ahead",
                 "held_robots",
                 "failed_robots",
+                *(k for k in health.get("fleet", {}) if k.startswith("table_")),
             )
         },
         "peak_memory_mb": peak,

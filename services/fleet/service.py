@@ -127,6 +127,7 @@ class FleetLoop:
             "short_cycles": manager.short_cycles,
             "deferred_robots": manager.deferred_robots,
             "urgent_robots": manager.urgent_robots,
+            **{f"table_{name}": n for name, n in manager.table.timelines.sizes().items()},
         }
 
     def run(self) -> int:

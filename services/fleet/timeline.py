@@ -392,6 +392,19 @@ class ResourceTimelines:
         """Whether a prune stopped at its deadline left ended writes or timelines to visit."""
         return self._popping or bool(self._due)
 
+    def sizes(self) -> dict[str, int]:
+        """How much the table holds, for health reports: ``timelines`` (per resource and
+        kind), ``owners``, ``intervals`` (in the owner index: one per interval written),
+        ``writes_pending`` (the expiry heap, removed owners' writes included until they
+        end) and ``prune_due`` (timelines a prune cut short still has to visit)."""
+        return {
+            "timelines": len(self._lines),
+            "owners": len(self._entries),
+            "intervals": sum(len(held) for held in self._entries.values()),
+            "writes_pending": len(self._expiry),
+            "prune_due": len(self._due),
+        }
+
     def _add(self, resource: str, kind: Kind, interval: Interval) -> None:
         line = self._lines.get((resource, kind))
         if line is None:

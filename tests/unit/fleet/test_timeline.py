@@ -113,6 +113,33 @@ def test_prune_forgets_the_past_only():
     assert len(store.entries("r1")) == 2 and store.entries("h") == []
 
 
+def test_sizes_count_what_is_held_and_what_a_cut_prune_left():
+    store = ResourceTimelines(CONFLICTS, margin_ms=0)
+    assert set(store.sizes().values()) == {0}
+    store.reserve("r1", "b", 0, 1000)  # b, and its two conflicting lanes
+    store.block("h", "c", 0, 5000)
+    assert store.sizes() == {
+        "timelines": 4,
+        "owners": 2,
+        "intervals": 4,
+        "writes_pending": 3,
+        "prune_due": 0,
+    }
+    store.remove_owner("r1")  # its writes wait in the heap until they end
+    assert store.sizes()["intervals"] == 1 and store.sizes()["writes_pending"] == 3
+    with patch("services.fleet.timeline.time.perf_counter", return_value=10.0):
+        store.prune(2000, deadline=5.0)  # past its deadline at once: nothing taken
+    assert store.sizes()["writes_pending"] == 3
+    store.prune(2000)
+    assert store.sizes() == {
+        "timelines": 1,
+        "owners": 1,
+        "intervals": 1,
+        "writes_pending": 1,
+        "prune_due": 0,
+    }
+
+
 def test_unreserve_removes_one_step_and_nothing_else():
     store = ResourceTimelines(CONFLICTS, margin_ms=100)
     store.reserve("r1", "b", 0, 1000)
