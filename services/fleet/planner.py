@@ -140,6 +140,11 @@ class PlannerConfig:
     points, and the same seed gave different runs. 4,000 is about what 0.1 s allowed (about
     32,000 states a second in a 300 s experiment run; repairs used 134 on average, 4,471 at
     most)."""
+    expiry_quantum_ms: int = 5_000
+    """Expiry buckets of the reservation table (see "Expiry buckets" in
+    :mod:`services.fleet.timeline`): a prune forgets what ended by its time rounded down to
+    this, keeping ended intervals up to this much longer, and the table keeps one expiry
+    entry per robot, kind and this much time rather than one per write."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -1216,7 +1221,9 @@ class ReservationTable:
         self.model = model or MotionModel(
             graph, slow_speed=self.config.slow_speed, quantum_ms=self.config.time_quantum_ms
         )
-        self.timelines = ResourceTimelines(graph.conflicts, self.config.margin_ms)
+        self.timelines = ResourceTimelines(
+            graph.conflicts, self.config.margin_ms, self.config.expiry_quantum_ms
+        )
         self.plans: dict[str, Plan] = {}
         self._action_ms = math.ceil(graph.layout.robot.lift_time_s * 1000)
         self._free: OrderedDict[tuple[object, ...], tuple[int, Timed, Query]] = OrderedDict()

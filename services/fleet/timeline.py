@@ -24,9 +24,21 @@ intervals of given owners (the agent being planned). :class:`Windows` stores the
 ``exit <= last`` for one window, i.e. ``exit + margin`` does not pass the gap's end.
 
 An owner index (``owner -> [(resource, kind, interval)]``) makes removing an owner's
-intervals O(plan length), and an expiry heap (one entry per write: its end, the resources
-written, the owner) makes forgetting the past O(what ended), not O(resources in use): on a
-55k-node map with 800 robots, walking every timeline took 0.75 s per prune.
+intervals O(plan length), and an expiry heap makes forgetting the past O(what ended), not
+O(resources in use): on a 55k-node map with 800 robots, walking every timeline took 0.75 s
+per prune.
+
+**Expiry buckets.** The heap has one entry per owner, kind and *bucket*: the writes whose
+intervals end within the same ``expiry_quantum_ms`` (the entry's time is the bucket's end,
+the end rounded up to a multiple of the quantum; the entry lists the resources written). A
+prune forgets what ends by ``before_ms`` rounded down to a multiple of the quantum, so an
+interval ends by that time exactly when its bucket does, and the writes a prune takes from
+the heap name every timeline that has something to forget. Removing an owner leaves its
+heap entries in place (they are taken, finding nothing, when their bucket ends), and the
+owner's next writes into the same buckets go to the same entries. With one entry per write
+instead (a quantum of 1 ms), the heap of a 900 s run at 800 robots grew to 765,000 entries
+(about 130 MB) while the intervals held stayed near 700,000: every replan left a whole
+plan's writes behind, until their ends.
 """
 
 from __future__ import annotations
@@ -65,6 +77,9 @@ _KINDS = tuple(Kind)
 _CODES = {kind: code for code, kind in enumerate(_KINDS)}
 _PRUNE_CHECK_EVERY = 64  # timelines a deadline-bound prune visits between two clock reads
 _PRUNE_POPS_PER_CHECK = 1024  # expiry entries it takes between two clock reads
+DEFAULT_EXPIRY_QUANTUM_MS = 1
+"""The default expiry bucket (see "Expiry buckets"): exact; the fleet's table uses
+:attr:`services.fleet.planner.PlannerConfig.expiry_quantum_ms`."""
 
 
 class Interval(NamedTuple):
@@ -191,6 +206,17 @@ def _entry_end(entry: tuple[str, int, int, int]) -> int:
     return entry[3]
 
 
+class _Written:
+    """The resources one owner wrote on one kind of timeline within one expiry bucket: single
+    resources, and collections of them (conflict sets, referenced)."""
+
+    __slots__ = ("groups", "single")
+
+    def __init__(self) -> None:
+        self.single: list[str] = []
+        self.groups: list[Collection[str]] = []
+
+
 class ResourceTimelines:
     """The timelines of every resource, an owner index and a window cache.
 
@@ -202,12 +228,18 @@ class ResourceTimelines:
     """
 
     def __init__(
-        self, conflicts: Mapping[str, Collection[str]], margin_ms: int = DEFAULT_MARGIN_MS
+        self,
+        conflicts: Mapping[str, Collection[str]],
+        margin_ms: int = DEFAULT_MARGIN_MS,
+        expiry_quantum_ms: int = DEFAULT_EXPIRY_QUANTUM_MS,
     ) -> None:
         if margin_ms < 0:
             raise ValueError(f"margin_ms must be >= 0, got {margin_ms}")
+        if expiry_quantum_ms < 1:
+            raise ValueError(f"expiry_quantum_ms must be >= 1, got {expiry_quantum_ms}")
         self.conflicts = conflicts
         self.margin_ms = margin_ms
+        self.expiry_quantum_ms = expiry_quantum_ms
         self._lines: dict[tuple[str, Kind], Timeline] = {}
         self._busy: dict[str, list[Interval]] = {}
         # owner -> [(resource, kind code, start, end)]: only ints and strings, so the garbage
@@ -216,9 +248,14 @@ class ResourceTimelines:
         self._plain: dict[str, Windows] = {}
         self._with_slow: dict[str, Windows] = {}
         self._used: dict[Kind, set[str]] = {kind: set() for kind in Kind}
-        # (end, tie-break, kind code, resources written, owner) per write, earliest end first.
-        # An entry can outlive its intervals (removed owners); prune skips what is gone.
-        self._expiry: list[tuple[int, int, int, Collection[str], str]] = []
+        # (bucket end, tie-break, kind code, resources written, owner) per owner, kind and
+        # bucket, earliest first; ``_buckets`` finds the entry still open for more writes.
+        # The resources are kept as written: single resources, and the conflict sets of
+        # reservations by reference (a reservation writes the conflicting timeline of every
+        # resource near the one reserved). An entry can outlive its intervals (removed
+        # owners); prune skips what is gone.
+        self._expiry: list[tuple[int, int, int, _Written, str]] = []
+        self._buckets: dict[tuple[str, int, int], _Written] = {}
         # Owners whose entries may not be sorted by end (written out of order: blocks).
         self._unsorted: set[str] = set()
         # Timelines a prune stopped at its deadline has still to visit.
@@ -310,7 +347,8 @@ class ResourceTimelines:
         return len(entries)
 
     def prune(self, before_ms: int, deadline: float | None = None) -> int:
-        """Forget every interval that ends at or before ``before_ms``; returns the count.
+        """Forget every interval that ends at or before ``before_ms`` rounded down to a
+        multiple of :attr:`expiry_quantum_ms` (see "Expiry buckets"); returns the count.
 
         Only the timelines written by something that has ended since the last prune are
         visited (the expiry heap); emptied timelines are dropped. With a
@@ -325,8 +363,9 @@ class ResourceTimelines:
         write ending by ``before_ms`` goes on to visit the due timelines. So an interval leaves
         its owner's entries no later than its timeline, and :meth:`remove_owner` finds every
         interval its entries name."""
+        before_ms -= before_ms % self.expiry_quantum_ms
         expiry, lines, all_busy, entries = self._expiry, self._lines, self._busy, self._entries
-        due = self._due
+        due, buckets = self._due, self._buckets
         owners: set[str] = set()
         clock = time.perf_counter
         popped = 0
@@ -336,9 +375,13 @@ class ResourceTimelines:
                 self._popping = True
                 break
             popped += 1
-            _end, _n, code, resources, owner = pop(expiry)
+            end, _n, code, written, owner = pop(expiry)
+            if buckets.get((owner, code, end)) is written:
+                del buckets[owner, code, end]
             kind = _KINDS[code]
-            due.update((resource, kind) for resource in resources)
+            due.update((resource, kind) for resource in written.single)
+            for resources in written.groups:
+                due.update((resource, kind) for resource in resources)
             owners.add(owner)
         else:
             self._popping = False
@@ -380,10 +423,10 @@ class ResourceTimelines:
                 del lines[key]
             busy = all_busy.get(resource)
             if kind is not Kind.SLOW and busy:
-                busy = [iv for iv in busy if iv.end > before_ms]
-                if busy:
-                    all_busy[resource] = busy
-                else:
+                # Only intervals starting by ``before_ms`` can end by it: the sorted prefix.
+                prefix = bisect.bisect_left(busy, (before_ms + 1,))
+                busy[:prefix] = [iv for iv in busy[:prefix] if iv.end > before_ms]
+                if not busy:
                     del all_busy[resource]
         return count
 
@@ -416,9 +459,7 @@ class ResourceTimelines:
         if entries and entries[-1][3] > interval.end:
             self._unsorted.add(interval.owner)
         entries.append((resource, code, interval.start, interval.end))
-        heapq.heappush(
-            self._expiry, (interval.end, next(self._writes), code, (resource,), interval.owner)
-        )
+        self._written(interval.owner, code, interval.end).single.append(resource)
         if kind is not Kind.SLOW:
             busy = self._busy.get(resource)
             if busy is None:
@@ -458,7 +499,19 @@ class ResourceTimelines:
             plain.pop(resource, None)
             with_slow.pop(resource, None)
         if resources:
-            heapq.heappush(self._expiry, (end, next(self._writes), code, resources, interval.owner))
+            self._written(interval.owner, code, end).groups.append(resources)
+
+    def _written(self, owner: str, code: int, end_ms: int) -> _Written:
+        """The expiry entry of ``owner``'s writes of kind ``code`` ending by ``end_ms``'s
+        bucket (pushed on the heap when the bucket's first write comes)."""
+        quantum = self.expiry_quantum_ms
+        bucket = -(-end_ms // quantum) * quantum
+        key = (owner, code, bucket)
+        found = self._buckets.get(key)
+        if found is None:
+            found = self._buckets[key] = _Written()
+            heapq.heappush(self._expiry, (bucket, next(self._writes), code, found, owner))
+        return found
 
     def _invalidate(self, resource: str) -> None:
         self._plain.pop(resource, None)

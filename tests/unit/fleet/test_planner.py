@@ -641,11 +641,13 @@ def test_a_parked_goal_is_held_for_a_while_not_forever():
 
 def test_extending_a_hold_rewrites_the_last_step_only():
     """The steps the table has forgotten stay forgotten, the others are not written again."""
-    table = corridor_table(margin_ms=500, default_goal_hold_ms=8000)
+    table = corridor_table(margin_ms=500, default_goal_hold_ms=8000, expiry_quantum_ms=1)
     first = table.plan_and_reserve("r1", "a0", "a3", 0, repair=False)
+    written = len(table.timelines.entries("r1"))
     table.prune(first.arrival_ms)  # the way to a3 is behind the robot
     at_goal = first.steps[-1].enter_ms
     before = table.timelines.entries("r1")
+    assert 0 < len(before) < written  # some forgotten
     longer = table.hold_until("r1", first.end_ms + 5000)
     after = table.timelines.entries("r1")
     assert [e for e in after if e.interval.start != at_goal] == [

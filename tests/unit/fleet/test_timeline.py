@@ -359,3 +359,69 @@ def test_a_prune_stopped_at_its_deadline_changes_nothing_from_now_on(ops, margin
         assert part.windows(r) == full.windows(r)
     for owner in ("r1", "r2", "h"):
         assert sorted(part.entries(owner)) == sorted(full.entries(owner))
+
+
+@settings(max_examples=150, deadline=None)
+@given(PART_PRUNES, st.sampled_from([0, 100]), st.sampled_from([300, 1000]))
+def test_expiry_buckets_forget_later_but_change_nothing_from_now_on(ops, margin, quantum):
+    """A store with coarse expiry buckets (its prunes forget what ended by their time rounded
+    down to the quantum, some of them stopped at a deadline) offers the same windows from
+    each prune time on as an exact one, never fails to remove an owner, and is the same store
+    as the exact one once both are pruned at a multiple of the quantum."""
+    exact = ResourceTimelines(CONFLICTS, margin_ms=margin)
+    coarse = ResourceTimelines(CONFLICTS, margin_ms=margin, expiry_quantum_ms=quantum)
+    now = 0
+    for op, owner, resource, start10, length10, reads in ops:
+        start, end = now + start10 * 100, now + (start10 + length10) * 100
+        for store in (exact, coarse):
+            if op == "reserve":
+                store.reserve(owner, resource, start, end)
+            elif op == "block":
+                store.block(owner, resource, start, end)
+            elif op == "slow":
+                store.slow(owner, resource, start, end)
+            elif op == "remove":
+                store.remove_owner(owner)
+        if op == "prune":
+            now = start
+            exact.prune(now)
+            with (
+                patch("services.fleet.timeline._PRUNE_CHECK_EVERY", 1),
+                patch("services.fleet.timeline._PRUNE_POPS_PER_CHECK", 1),
+                patch("services.fleet.timeline.time.perf_counter", _StopAfter(reads)),
+            ):
+                coarse.prune(now, deadline=0.5)
+        for r in CONFLICTS:
+            for slow in (False, True):
+                assert _from(coarse.windows(r, include_slow=slow), now) == _from(
+                    exact.windows(r, include_slow=slow), now
+                )
+    later = now + (-now) % quantum  # the next multiple of the quantum
+    coarse.prune(later)
+    exact.prune(later)
+    assert not coarse.pruning
+    for r in CONFLICTS:
+        assert coarse.windows(r, include_slow=True) == exact.windows(r, include_slow=True)
+    for owner in ("r1", "r2", "h"):
+        assert sorted(coarse.entries(owner)) == sorted(exact.entries(owner))
+        coarse.remove_owner(owner)
+    assert coarse.sizes()["intervals"] == 0
+
+
+def test_a_replanned_owner_writes_into_the_buckets_it_has():
+    """Removing an owner leaves its expiry entries; its next plan over the same time adds no
+    entry (one per owner, kind and bucket), and a prune past them empties the heap."""
+    store = ResourceTimelines(CONFLICTS, margin_ms=0, expiry_quantum_ms=5000)
+    for _replan in range(20):
+        store.remove_owner("r1")
+        for i, resource in enumerate(("a", "a|b", "b", "b|c", "c")):
+            store.reserve("r1", resource, i * 1000, i * 1000 + 900)  # all end by 5,000
+    assert store.sizes()["writes_pending"] == 2  # physical, conflicting
+    assert store.sizes()["intervals"] == 5 + sum(len(CONFLICTS[r]) for r in CONFLICTS)
+    store.prune(9999)  # rounded down to 5,000: everything ended
+    assert store.sizes() == dict.fromkeys(store.sizes(), 0)
+
+
+def test_an_expiry_quantum_below_one_is_refused():
+    with pytest.raises(ValueError, match="expiry_quantum_ms"):
+        ResourceTimelines(CONFLICTS, expiry_quantum_ms=0)
