@@ -113,11 +113,13 @@ took 416 s on average (p50 415 s, 267 jobs) in ``python -m benchmarks.fleet_cpu 
 --duration 1500 --baseline-robots 0`` (its ``job_legs_s``: fetching 105 s, delivering and
 the pick 182 s, returning 127 s). It was 300 s, assumed: that offered 1.4 times what the
 robots can carry, so in any run longer than a job the backlog grew whatever the planner."""
-JOB_CYCLE_S_DEFAULT = 80.0
-"""Seconds a job takes on the shipped layout: 76 s on average (p50 67 s, 90 jobs) in the soak
-(``--layout default --robots 20 --workers 1 --speed 10 --duration 3600``) at 29ab5ed. Until
-then the large map's cycle set the soak's rate too: 0.029 orders a second for 20 robots,
-two of them busy on average."""
+JOB_CYCLE_S_DEFAULT = 150.0
+"""Seconds a job takes on the shipped layout with every robot busy: 152 s on average (p50
+132 s, 423 jobs) in the soak (``--layout default --robots 20 --workers 1 --speed 10
+--duration 3600``) at 8e15008 offered 0.154 orders a second (0.6 of what 20 robots carry at
+76 s a job, the soak's mean at 29ab5ed with two robots busy): at that rate the 565-node map
+saturated (112 orders unplanned at the end). Until 29ab5ed the large map's cycle set the
+soak's rate too: 0.029 orders a second for 20 robots, two of them busy on average."""
 SAMPLE_S = 2.0
 """Sampling period of the backlog and memory time series (wall seconds)."""
 SERVICES = ("fleet", "hap", "hir", "gateway")
