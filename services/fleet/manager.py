@@ -1240,14 +1240,14 @@ class FleetManager:
         through the place in that last second (a minute ahead) kept the robot standing there
         unreserved, and other robots were planned into it (38 of the 115 times a place could
         not be reserved in a 900 s run at 800 robots). Held robots are not moved (the
-        human-aware planner releases them); when one's plan (kept from before it was held,
-        its own hold having failed) takes the place later on, the place is held until then
-        and the robot's previous plan given up. Only a place taken now keeps nothing."""
+        human-aware planner releases them); when one's plan (an evasion, or its hold) takes
+        the place later on, the place is held until then. Either way the robot's previous
+        plan is given up; a place taken now holds nothing for it."""
         start, end = self.now_ms, self.now_ms + self.config.park_ms
         margin = self.table.config.margin_ms
         humans = frozenset(o for o in self.table.timelines.owners() if o.startswith("human:"))
         plan = self._place_plan(view.id, resource, start, end, humans)
-        previous = self.table.release(view.id)
+        self.table.release(view.id)
         try:
             self.table.reserve(plan)
             return
@@ -1288,10 +1288,14 @@ class FleetManager:
                 },
             )
             if not held_until:
-                for old in (*victims.values(), previous):
-                    if old is not None:
-                        with contextlib.suppress(ReservationConflict):
-                            self.table.reserve(old)
+                # The others get their plans back; the robot's own previous plan does not:
+                # it stands (stopped, failed or held), so those steps will not be driven, and
+                # the place is taken from now on, so none of them kept it. Kept, they held
+                # other robots' places: in a saturated soak, each of the 318 places that could
+                # not be reserved was taken by held robots, standing elsewhere.
+                for old in victims.values():
+                    with contextlib.suppress(ReservationConflict):
+                        self.table.reserve(old)
                 return
         if self._holding > 2:  # a cascade: stop the others; they are planned next cycle
             for owner in sorted(victims):

@@ -13,7 +13,7 @@ from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import is_lane
 from services.fleet import manager as manager_module
 from services.fleet.manager import FleetManager, Outbox, RealTime, RobotView
-from services.fleet.planner import NoPlan
+from services.fleet.planner import FreeOptimum, NoPlan, Plan, Step
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
 from services.sim.world import World
 
@@ -718,6 +718,39 @@ def test_a_place_a_held_robots_plan_passes_later_is_held_until_then(layout, capl
     assert fleet.table.plans[second.id].steps[0].enter_ms == now + 20_000, "not moved"
     (record,) = [r for r in caplog.records if r.getMessage().startswith("cannot reserve")]
     assert record.held_until == str(now + 20_000 - margin)
+
+
+def test_a_robot_that_can_hold_nothing_gives_up_its_previous_plan(layout, caplog):
+    """A held robot's plan takes the place half a second from now: nothing can be held
+    there. The robot's previous plan (it stood still, late: its step here is past, the
+    rest ahead of it) is not kept: those steps will not be driven, and kept they took other
+    robots' places."""
+    fleet, first, second = _two_idle_robots(layout)
+    place, now = first.resource, fleet.now_ms
+    conflicts = fleet.graph.conflicts
+    far = next(
+        n
+        for n in sorted(fleet.layout.nodes)
+        if n not in (place, second.resource) and place not in conflicts[n] and n != place
+    )
+    fleet.table.release(first.id)
+    request = fleet._place_plan(first.id, place, now - 3000, now - 1500, frozenset()).request
+    steps = (
+        Step(place, now - 3000, now - 1500, pb.STEP_ACTION_MOVE),
+        Step(far, now + 20_000, now + 20_500, pb.STEP_ACTION_HOLD),
+    )
+    fleet.table.reserve(
+        Plan(first.id, steps, now + 20_000, now - 3000, FreeOptimum.known(0), 0, request)
+    )
+    second.held = True
+    _through(fleet, second, place, 500)
+    with caplog.at_level("WARNING", logger="aisle.fleet"):
+        fleet._hold_place(first, place)
+    assert first.id not in fleet.table.plans
+    assert fleet.table.timelines.is_free(far, now + 20_000, now + 20_500, set())
+    assert fleet.table.plans[second.id].steps[0].enter_ms == now + 500, "not moved"
+    (record,) = [r for r in caplog.records if r.getMessage().startswith("cannot reserve")]
+    assert record.held_until == ""
 
 
 def test_a_place_held_by_a_held_robot_is_not_taken_and_the_log_says_by_whom(layout, caplog):
