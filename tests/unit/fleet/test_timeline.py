@@ -316,15 +316,10 @@ PART_PRUNES = st.lists(
 )
 
 
-@settings(max_examples=150, deadline=None)
-@given(PART_PRUNES, st.sampled_from([0, 100]))
-def test_a_prune_stopped_at_its_deadline_changes_nothing_from_now_on(ops, margin):
-    """A store whose prunes stop at a deadline (taking a few ended writes from the expiry heap
-    and visiting a few timelines, the rest left for the next call) offers the same windows
-    from the prune time on as one pruned in full, never fails to remove an owner, and is the
-    same store once its pruning is finished."""
-    full = ResourceTimelines(CONFLICTS, margin_ms=margin)
-    part = ResourceTimelines(CONFLICTS, margin_ms=margin)
+def _replay_cut_short(ops, full: ResourceTimelines, part: ResourceTimelines) -> int:
+    """Apply ``ops`` (:data:`PART_PRUNES`) to both stores, ``full`` pruned in full and
+    ``part`` with prunes stopped at a deadline after a few clock reads; after each op, check
+    that both offer the same windows from the last prune time on. Returns that time."""
     now = 0
     for op, owner, resource, start10, length10, reads in ops:
         start, end = now + start10 * 100, now + (start10 + length10) * 100
@@ -351,6 +346,19 @@ def test_a_prune_stopped_at_its_deadline_changes_nothing_from_now_on(ops, margin
                 assert _from(part.windows(r, include_slow=slow), now) == _from(
                     full.windows(r, include_slow=slow), now
                 )
+    return now
+
+
+@settings(max_examples=150, deadline=None)
+@given(PART_PRUNES, st.sampled_from([0, 100]))
+def test_a_prune_stopped_at_its_deadline_changes_nothing_from_now_on(ops, margin):
+    """A store whose prunes stop at a deadline (taking a few ended writes from the expiry heap
+    and visiting a few timelines, the rest left for the next call) offers the same windows
+    from the prune time on as one pruned in full, never fails to remove an owner, and is the
+    same store once its pruning is finished."""
+    full = ResourceTimelines(CONFLICTS, margin_ms=margin)
+    part = ResourceTimelines(CONFLICTS, margin_ms=margin)
+    now = _replay_cut_short(ops, full, part)
     part.prune(now)
     full.prune(now)
     assert not part.pruning
@@ -370,32 +378,7 @@ def test_expiry_buckets_forget_later_but_change_nothing_from_now_on(ops, margin,
     as the exact one once both are pruned at a multiple of the quantum."""
     exact = ResourceTimelines(CONFLICTS, margin_ms=margin)
     coarse = ResourceTimelines(CONFLICTS, margin_ms=margin, expiry_quantum_ms=quantum)
-    now = 0
-    for op, owner, resource, start10, length10, reads in ops:
-        start, end = now + start10 * 100, now + (start10 + length10) * 100
-        for store in (exact, coarse):
-            if op == "reserve":
-                store.reserve(owner, resource, start, end)
-            elif op == "block":
-                store.block(owner, resource, start, end)
-            elif op == "slow":
-                store.slow(owner, resource, start, end)
-            elif op == "remove":
-                store.remove_owner(owner)
-        if op == "prune":
-            now = start
-            exact.prune(now)
-            with (
-                patch("services.fleet.timeline._PRUNE_CHECK_EVERY", 1),
-                patch("services.fleet.timeline._PRUNE_POPS_PER_CHECK", 1),
-                patch("services.fleet.timeline.time.perf_counter", _StopAfter(reads)),
-            ):
-                coarse.prune(now, deadline=0.5)
-        for r in CONFLICTS:
-            for slow in (False, True):
-                assert _from(coarse.windows(r, include_slow=slow), now) == _from(
-                    exact.windows(r, include_slow=slow), now
-                )
+    now = _replay_cut_short(ops, exact, coarse)
     later = now + (-now) % quantum  # the next multiple of the quantum
     coarse.prune(later)
     exact.prune(later)
