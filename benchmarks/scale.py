@@ -80,7 +80,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -249,6 +249,9 @@ class Monitor:
     # sim ms it was first reported: the legs of each job (:meth:`job_legs`)
     offered_ids: list[str] = field(default_factory=list)  # orders in the order offered
     rack_of: dict[str, str] = field(default_factory=dict)  # order -> its rack ("" for a SKU)
+    plans: dict[str, pb.TimedPlan] = field(default_factory=dict)  # robot -> its latest plan
+    plans_while_still: Counter[str] = field(default_factory=Counter)  # since it last moved
+    last_replans: dict[str, deque[str]] = field(default_factory=dict)  # robot -> latest few
     _states_ms: int = -(10**9)
 
     def on_message(self, received: Any) -> None:
@@ -276,6 +279,12 @@ class Monitor:
                 self.replan_reasons[f"{cause}: {_elide_ids(replan.detail)}"] += 1
                 if replan.latency_us > 0:  # the repair step's moved robots carry 0
                     self.latencies_us.append(int(replan.latency_us))
+                self.last_replans.setdefault(replan.robot_id, deque(maxlen=4)).append(
+                    f"{cause}: {replan.detail[:160]}"
+                )
+            elif isinstance(message, pb.TimedPlan):
+                self.plans[message.robot_id] = message
+                self.plans_while_still[message.robot_id] += 1
             elif isinstance(message, pb.Event) and message.WhichOneof("kind") == "human_replan":
                 self.human_replans[pb.ReplanCause.Name(message.human_replan.cause)] += 1
             elif isinstance(message, pb.RobotCommand):
@@ -314,6 +323,7 @@ class Monitor:
             if before is None or abs(here[0] - before[0]) + abs(here[1] - before[1]) > 0.05:
                 self.position[robot.id] = here
                 self.still_since[robot.id] = now
+                self.plans_while_still[robot.id] = 0
             elif robot.id in self.holder:
                 still = (now - self.still_since.get(robot.id, now)) / 1000
                 self.longest_still_s = max(self.longest_still_s, still)
@@ -331,7 +341,28 @@ class Monitor:
                             self.status.get(self.holder[robot.id], 0)
                         ).removeprefix("ORDER_STATUS_CODE_"),
                         "still_s": round(still, 1),
+                        "speed": round(robot.speed, 4),
+                        "plans_while_still": self.plans_while_still[robot.id],
+                        **self._plan_view(robot, now),
+                        "last_replans": list(self.last_replans.get(robot.id, ())),
                     }
+
+    def _plan_view(self, robot: pb.RobotState, now: int) -> dict[str, Any]:
+        """Where a robot's latest plan has it now and next: a planned wait or not."""
+        plan = self.plans.get(robot.id)
+        if plan is None or plan.plan_id != robot.plan_id or not plan.steps:
+            return {}
+        i = min(int(robot.plan_step), len(plan.steps) - 1)
+        step = plan.steps[i]
+        enter, leave = (step.enter_ms - now) / 1000, (step.exit_ms - now) / 1000
+        view: dict[str, Any] = {
+            "plan_age_s": round((now - plan.created_ms) / 1000, 1),
+            "step": f"{i}/{len(plan.steps)} {step.resource} in {enter:+.1f} s, out {leave:+.1f} s",
+        }
+        if i + 1 < len(plan.steps):
+            after = plan.steps[i + 1]
+            view["next"] = f"{after.resource} at {(after.enter_ms - now) / 1000:+.1f} s"
+        return view
 
     def job_legs(self) -> dict[str, dict[str, float | int | None]]:
         """How long the jobs of the run took, leg by leg (:func:`job_legs`)."""
@@ -537,6 +568,7 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
                 (keys.health(), pb.ServiceHealth),
                 (keys.clock_tick(), pb.ClockTick),
                 (keys.robot_states(), pb.RobotStates),
+                (keys.plan(), pb.TimedPlan),
             ],
             monitor.on_message,
         )

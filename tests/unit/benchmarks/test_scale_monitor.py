@@ -16,6 +16,7 @@ def states(sim_ms: int, x: float, motion: int = pb.MOTION_STATE_BLOCKED) -> Simp
         plan_id="r1-7",
         delay_ms=900,
         carried_rack="R12",
+        plan_step=1,
     )
     robot.pose.x = x
     return SimpleNamespace(message=pb.RobotStates(robots=[robot], sim_ms=sim_ms))
@@ -30,6 +31,16 @@ def test_a_robot_holding_a_job_and_still_past_the_bound_is_stuck_with_its_last_s
     monitor.on_message(SimpleNamespace(message=status))
     for second in range(1, 5):
         monitor.on_message(states(second * 1000, 1.0))
+        if second == 2:  # replanned where it stands: a wait of a minute at n4
+            replan = pb.Replan(robot_id="r1", cause=pb.REPLAN_CAUSE_DELAY, detail="late 9 s")
+            monitor.on_message(SimpleNamespace(message=pb.Event(replan=replan)))
+            steps = [
+                pb.PlanStep(resource="n3|n4", enter_ms=1000, exit_ms=2000),
+                pb.PlanStep(resource="n4", enter_ms=2000, exit_ms=62_000),
+                pb.PlanStep(resource="n4|n5", enter_ms=62_000, exit_ms=63_000),
+            ]
+            plan = pb.TimedPlan(plan_id="r1-7", robot_id="r1", steps=steps, created_ms=2000)
+            monitor.on_message(SimpleNamespace(message=plan))
     assert not monitor.stuck, "still for 4 s: not yet"
     for second in range(5, 8):
         monitor.on_message(states(second * 1000, 1.0))
@@ -44,6 +55,12 @@ def test_a_robot_holding_a_job_and_still_past_the_bound_is_stuck_with_its_last_s
         "carried_rack": "R12",
         "order_status": "FETCHING",
         "still_s": 7.0,
+        "speed": 0.0,
+        "plans_while_still": 1,
+        "plan_age_s": 5.0,
+        "step": "1/3 n4 in -5.0 s, out +55.0 s",
+        "next": "n4|n5 at +55.0 s",
+        "last_replans": ["DELAY: late 9 s"],
     }
 
 
