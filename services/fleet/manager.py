@@ -78,7 +78,13 @@ Choices where the notes leave room:
   1.6 robots a second, fewer than the 1.9 orders a second of the 800-robot benchmark: robots
   were planned to stations up to 13 minutes ahead, waited for them in the aisles, and by
   480 s every robot held a delivery and the warehouse stood still.
-  Idle robots at chargers keep a rolling reservation of their charger.
+  Idle robots at chargers keep a rolling reservation of their charger, and a robot held
+  for a worker keeps the place it was stopped on for as long as it is held.
+* **An interruption stops its robots together**: the plans of every robot in one request
+  are released before any of them holds its place. Each standing firm in turn, the plans
+  of those after it (already held, so not moved) kept its place from it from where they
+  would have passed it: in a 900 s run at 800 robots, each of the 58 places that could not
+  be reserved was taken by held robots standing elsewhere.
 """
 
 from __future__ import annotations
@@ -480,6 +486,11 @@ class FleetManager:
             if not view.held:
                 view.held, view.held_since_ms, view.held_for = True, self.now_ms, reason
                 view.held_warned = False
+        # All of them stop: none of their plans will be driven. Released one by one as each
+        # stood firm, the plans of those after it (held, so not moved) kept its place from it
+        # from where they would have passed it on.
+        for robot_id in chosen:
+            self.table.release(robot_id)
         for robot_id in chosen:
             view = self.robots[robot_id]
             self._stand_firm(view, pb.REPLAN_CAUSE_HUMAN_PLAN)
@@ -1377,7 +1388,9 @@ class FleetManager:
         return sorted(found)
 
     def _keep_reserved(self, view: RobotView) -> None:
-        """Extend a goal hold that runs out while the robot still stands there."""
+        """Extend a goal hold that runs out while the robot still stands there, and the
+        place of a robot held for a worker, however long the human-aware planner holds it
+        (its place ran out after ``park_ms``, and others were planned into it)."""
         plan = self.table.plans.get(view.id)
         if plan is None:
             if not is_lane(view.resource) and view.resource:
@@ -1386,7 +1399,12 @@ class FleetManager:
         refresh_ms = self.config.hold_refresh_ms
         if view.goal in self._station_nodes:
             refresh_ms = min(refresh_ms, self.config.station_hold_ms // 2)
-        if plan.end_ms - self.now_ms < refresh_ms and view.resource == view.goal:
+        # A held robot stands where it was stopped, off its goal, until the human-aware
+        # planner releases it: its place is kept as a goal is.
+        standing = view.resource == view.goal or (
+            view.held and plan.steps[-1].resource == view.resource
+        )
+        if plan.end_ms - self.now_ms < refresh_ms and standing:
             try:
                 self.table.hold_until(view.id, self.now_ms + self.config.goal_hold_ms)
             except ReservationConflict:

@@ -769,3 +769,36 @@ def test_a_place_held_by_a_held_robot_is_not_taken_and_the_log_says_by_whom(layo
         r for r in caplog.records if r.getMessage() == "cannot reserve where a robot stands"
     ]
     assert any(h.startswith(f"{second.id} physical") and "held=True" in h for h in record.taken_by)
+
+
+def test_robots_interrupted_together_hold_their_places_whatever_the_others_drove(layout, caplog):
+    """One request interrupts two robots; the second one's plan passes the first one's
+    place in 20 s. Marked held with the others before standing, it kept that plan while
+    the first one's place was held, which was then held only until then (in a 900 s run
+    at 800 robots, each of the 58 places that could not be reserved was taken by robots
+    marked held, standing elsewhere)."""
+    fleet, first, second = _two_idle_robots(layout)
+    place, now, park = first.resource, fleet.now_ms, fleet.config.park_ms
+    fleet.table.release(first.id)  # it was driving; its plan had passed here
+    _through(fleet, second, place, 20_000)
+    with caplog.at_level("WARNING", logger="aisle.fleet"):
+        fleet.interrupt([first.id, second.id], False, "a worker")
+    (step,) = fleet.table.plans[first.id].steps
+    assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + park)
+    (step,) = fleet.table.plans[second.id].steps
+    assert (step.resource, step.enter_ms) == (second.resource, now)
+    assert not [r for r in caplog.records if r.getMessage().startswith("cannot reserve")]
+
+
+def test_a_robot_held_for_a_worker_longer_than_a_park_keeps_its_place_reserved(layout):
+    """A held robot waits for the human-aware planner, however long: the place it stands on
+    stays reserved past ``park_ms`` (others would be planned into it)."""
+    run = Run(layout, few_robots([], robots=2))
+    run.until(2_000)
+    fleet = run.fleet
+    robot = fleet.robots[sorted(fleet.robots)[0]]
+    fleet.interrupt([robot.id], False, "a worker")
+    run.until(run.world.t_ms + fleet.config.park_ms + 10_000)
+    assert robot.held
+    now = fleet.now_ms
+    assert not fleet.table.timelines.is_free(robot.resource, now, now + 30_000, set())
