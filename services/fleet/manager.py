@@ -554,7 +554,12 @@ class FleetManager:
         saved = {rid: self.table.plans.get(rid) for rid in robot_ids}
         saved_out = list(self._out.plans), list(self._out.commands), list(self._out.events)
         saved_views = {
-            rid: (self.robots[rid].plan_id, self.robots[rid].goal, self.robots[rid].goal_action)
+            rid: (
+                self.robots[rid].plan_id,
+                self.robots[rid].goal,
+                self.robots[rid].goal_action,
+                self.robots[rid].evading,
+            )
             for rid in robot_ids
         }
         self.table.release(owner)
@@ -584,8 +589,10 @@ class FleetManager:
                             extra={"robot": robot_id, "detail": str(exc)},
                         )
                         self._park(view)
-                view.plan_id, view.goal, view.goal_action = saved_views[robot_id]
-                view.evading = False
+                # As it was, evading included: one on its way to a refuge since an earlier
+                # evasion, left not evading, stood at the refuge for good (its goal there,
+                # not its job's, and nothing to plan it on).
+                view.plan_id, view.goal, view.goal_action, view.evading = saved_views[robot_id]
             self._out.plans, self._out.commands, self._out.events = saved_out
             return [], failed
         for robot_id in planned:
@@ -864,7 +871,7 @@ class FleetManager:
             view.safety_stopped = False
             self._plan_current(view, job, pb.REPLAN_CAUSE_SAFETY_REGION, "safety stop released")
             return
-        if self._abandoned(view, job):
+        if self._abandoned(view, job) or self._stranded(view, job, arrived):
             return
         if self._late(view):
             self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
@@ -901,6 +908,34 @@ class FleetManager:
         view.planless_since_ms = None  # said once per planless_ms while it gets no plan
         self._plan_current(view, job, pb.REPLAN_CAUSE_RESTART, "standing without a plan")
         return True
+
+    def _stranded(self, view: RobotView, job: Job | None, arrived: bool) -> bool:
+        """The other watchdog: a busy robot that reached the goal of its plan, not evading,
+        where that goal is not its job phase's (a refuge it was sent to, say), would stand
+        there for good, nothing else planning it: it is logged and planned (``RESTART``);
+        True then. A robot sent to a refuge whose evading flag a rolled-back evasion had
+        cleared stood at it for 494 s in a 900 s run at 800 robots."""
+        if not arrived or job is None or view.mode != "busy" or view.evading:
+            return False
+        goal = self._phase_goal(job)
+        if not goal or view.goal == goal:
+            return False
+        log.warning(
+            "robot at the end of a plan not to its job's goal",
+            extra={"robot": view.id, "resource": view.resource, "phase": job.phase.name},
+        )
+        self._plan_current(view, job, pb.REPLAN_CAUSE_RESTART, "at a goal not its job's")
+        return True
+
+    def _phase_goal(self, job: Job) -> str:
+        """Where the job's current phase takes its robot ("" when not known yet)."""
+        if job.phase == Phase.FETCH:
+            return self.rack_node.get(job.rack, "")
+        if job.phase == Phase.DELIVER:
+            return self.layout.stations[job.station].node if job.station else ""
+        if job.phase == Phase.RETURN:
+            return job.storage
+        return ""
 
     def _urgent(self, view: RobotView) -> bool:
         """Whether a budgeted cycle takes the robot before the others: it follows a plan and

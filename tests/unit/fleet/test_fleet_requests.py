@@ -367,3 +367,40 @@ def test_unknown_things_get_an_explicit_failure():
     reply = request(fleet, world, replan=pb.ReplanRobots(robot_ids=["nobody"]))
     assert not reply.ok and "nobody" in reply.error
     assert not fleet.handle(pb.FleetRequest(request_id="e")).ok
+
+
+def test_an_evasion_rolled_back_leaves_a_robot_evading_since_before_still_evading(
+    monkeypatch,
+):
+    """r1 is on its way to a refuge; a second evasion asks for r1 and r2, and r2 finds none:
+    the rollback restores r1's plan, the way to its refuge, and must leave it evading.
+    It used to clear the flag: r1 then reached the refuge and, its job's goal elsewhere and
+    nobody to plan it, stood there for good (494 s in a 900 s run at 800 robots)."""
+    _layout, world, fleet = setup({"r1": "a5", "r2": "a9"})
+    cycle(world, fleet, 1)
+    aisle = ["a4", "a5", "a6", lane_id("a4", "a5"), lane_id("a5", "a6")]
+    assert evade_r1(fleet, world, aisle).ok
+    refuge, plan = fleet.robots["r1"].goal, fleet.table.plans["r1"]
+    cycle(world, fleet, 2)
+    evade_one = fleet._evade_one
+    monkeypatch.setattr(
+        fleet, "_evade_one", lambda view, near: view.id != "r2" and evade_one(view, near)
+    )
+    now = world.t_ms
+    evade = pb.EvadeHuman(
+        human_id="w2", windows=windows(["a8"], now + 8000, now + 30000), robot_ids=["r1", "r2"]
+    )
+    reply = request(fleet, world, evade=evade)
+    assert not reply.ok and list(reply.failed) == ["r2"]
+    view = fleet.robots["r1"]
+    assert fleet.table.plans["r1"] is plan and view.goal == refuge
+    assert view.evading, "still on its way out of w1's way"
+    replans: list[tuple[str, int]] = []
+    for out in cycle(world, fleet, 120):
+        replans += [
+            (e.replan.robot_id, e.replan.cause)
+            for e in out.events
+            if e.WhichOneof("kind") == "replan"
+        ]
+    assert ("r1", pb.REPLAN_CAUSE_EVASION) in replans, "planned on once at its refuge"
+    assert not fleet.robots["r1"].evading

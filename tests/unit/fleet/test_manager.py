@@ -12,6 +12,7 @@ from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import is_lane
 from services.fleet import manager as manager_module
+from services.fleet.jobs import Phase
 from services.fleet.manager import FleetManager, Outbox, RealTime, RobotView
 from services.fleet.planner import FreeOptimum, NoPlan, Plan, Step
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
@@ -802,3 +803,38 @@ def test_a_robot_held_for_a_worker_longer_than_a_park_keeps_its_place_reserved(l
     assert robot.held
     now = fleet.now_ms
     assert not fleet.table.timelines.is_free(robot.resource, now, now + 30_000, set())
+
+
+def test_a_busy_robot_at_the_end_of_a_plan_not_to_its_jobs_goal_is_planned_on(layout, caplog):
+    """A robot fetching a rack is sent a few nodes away (as an evasion sends it to a
+    refuge) but is not marked evading: at that goal, nothing else would plan it. The
+    watchdog does (``RESTART``), and the order goes on."""
+    orders = [OrderSpec(at_s=0.5, id="o1", rack="R010")]
+    run = Run(layout, few_robots(orders, robots=1))
+    run.until(2_000)
+    fleet = run.fleet
+    (view,) = fleet.robots.values()
+    job = fleet.jobs[view.job]
+    assert job.phase == Phase.FETCH and view.resource != fleet.rack_node[job.rack]
+    request = fleet._request(view, job)
+    assert request is not None
+    robot = run.world.robots[view.id]
+    nodes = fleet.layout.nodes
+    refuge = sorted(
+        (n for n in nodes if n not in (*request.start.split("|"), fleet.rack_node[job.rack])),
+        key=lambda n: (nodes[n].x - robot.x) ** 2 + (nodes[n].y - robot.y) ** 2,
+    )[3]
+    plan = fleet.table.submit(
+        fleet._refuge_request(request, refuge), now_ms=fleet.now_ms, repair=False
+    )
+    fleet._send(view, plan, pb.REPLAN_CAUSE_EVASION, f"out of the way, to {refuge}", 0, job)
+    with caplog.at_level("WARNING", logger="aisle.fleet"):
+        run.until(run.world.t_ms + 120_000)
+    assert [r for r in caplog.records if r.getMessage().startswith("robot at the end of a plan")]
+    restarts = [
+        e.replan.detail
+        for e in run.fleet_events
+        if e.WhichOneof("kind") == "replan" and e.replan.cause == pb.REPLAN_CAUSE_RESTART
+    ]
+    assert restarts == ["at a goal not its job's"]
+    assert S.ORDER_STATUS_CODE_DELIVERING in run.codes("o1"), "it fetched its rack"
