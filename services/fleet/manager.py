@@ -914,8 +914,13 @@ class FleetManager:
         where that goal is not its job phase's (a refuge it was sent to, say), would stand
         there for good, nothing else planning it: it is logged and planned (``RESTART``);
         True then. A robot sent to a refuge whose evading flag a rolled-back evasion had
-        cleared stood at it for 494 s in a 900 s run at 800 robots."""
+        cleared stood at it for 494 s in a 900 s run at 800 robots. A robot whose next plan
+        was not found and is retried (``replan_at_ms``: one at its charger given a job, one
+        at a station after the pick) is not stranded; taken for one, it was planned every
+        cycle (213 times in the next such run)."""
         if not arrived or job is None or view.mode != "busy" or view.evading:
+            return False
+        if view.replan_at_ms is not None:
             return False
         goal = self._phase_goal(job)
         if not goal or view.goal == goal:

@@ -128,6 +128,28 @@ def test_a_robot_whose_return_trip_finds_no_plan_is_planned_again(layout):
     assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE, "planned again, and done"
 
 
+def test_a_return_trip_that_finds_no_plan_is_retried_after_retry_ms_not_every_cycle(layout):
+    """At the station after the pick, the robot's plan there still reserved, its return trip
+    is refused for 5 s: it is tried again every ``retry_ms``, as planned, not every cycle
+    (the watchdog for robots at a goal not their job's took it for stranded)."""
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
+    table, refused = run.fleet.table, []
+    submit = table.submit
+
+    def no_plan_back_for_5_s(request, **kwargs):
+        job = run.fleet.jobs.get("o1")
+        returning = job is not None and job.phase.name == "RETURN"
+        if returning and (not refused or run.world.t_ms < refused[0] + 5_000):
+            refused.append(run.world.t_ms)
+            raise NoPlan(request.owner, "blocked for the test")
+        return submit(request, **kwargs)
+
+    table.submit = no_plan_back_for_5_s  # type: ignore[method-assign]
+    run.until(150_000)
+    assert 2 <= len(refused) <= 3, refused
+    assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
+
+
 @pytest.mark.parametrize("station_hold_ms", [None, 3_000])
 def test_robots_follow_each_other_at_a_station_a_pick_and_the_station_hold_apart(
     layout, station_hold_ms
