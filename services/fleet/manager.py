@@ -83,7 +83,7 @@ Choices where the notes leave room:
 * **An interruption stops its robots together**: the plans of every robot in one request
   are released before any of them holds its place. Each standing firm in turn, the plans
   of those after it (already held, so not moved) kept its place from it from where they
-  would have passed it: in a 900 s run at 800 robots, each of the 58 places that could not
+  would have passed it: in a 900 s run at 800 robots, each of the 86 places that could not
   be reserved was taken by held robots standing elsewhere.
 """
 

@@ -798,7 +798,7 @@ def test_robots_interrupted_together_hold_their_places_whatever_the_others_drove
     """One request interrupts two robots; the second one's plan passes the first one's
     place in 20 s. Marked held with the others before standing, it kept that plan while
     the first one's place was held, which was then held only until then (in a 900 s run
-    at 800 robots, each of the 58 places that could not be reserved was taken by robots
+    at 800 robots, each of the 86 places that could not be reserved was taken by robots
     marked held, standing elsewhere)."""
     fleet, first, second = _two_idle_robots(layout)
     place, now, park = first.resource, fleet.now_ms, fleet.config.park_ms
