@@ -263,6 +263,9 @@ class FleetManager:
             n for n, node in layout.nodes.items() if node.kind == NodeKind.STORAGE
         )
         self.chargers = sorted(layout.chargers)
+        # For membership: the layout's tuple made each _charger_for call 800 x 800 tests at
+        # 800 robots, 8 % of the fleet's CPU in a profile of the scale benchmark.
+        self._charger_nodes = frozenset(layout.chargers)
         self._station_nodes = frozenset(st.node for st in layout.stations.values())
         self.now_ms = 0
         self._pruned_ms = -(10**12)
@@ -310,7 +313,7 @@ class FleetManager:
                 self.jobs[job.id] = self._active[job.id] = job
                 self.busy_racks.add(job.rack)
                 view.job, view.mode = job.id, "interrupted"
-            elif view.resource not in self.layout.chargers:
+            elif view.resource not in self._charger_nodes:
                 view.mode = "interrupted"
 
     def observe(
@@ -850,7 +853,7 @@ class FleetManager:
         if job is not None and job.phase == Phase.RETURN and arrived and not view.carried_rack:
             self._complete(job, view)
             return
-        if view.mode == "free" and arrived and view.goal in self.layout.chargers:
+        if view.mode == "free" and arrived and view.goal in self._charger_nodes:
             view.mode = "idle"
         if (
             view.plan_id
@@ -1557,10 +1560,10 @@ class FleetManager:
         taken = {
             v.goal
             for v in self.robots.values()
-            if v.id != view.id and v.goal in self.layout.chargers
+            if v.id != view.id and v.goal in self._charger_nodes
         } | {v.resource for v in self.robots.values() if v.id != view.id}
         here = view.resource if not is_lane(view.resource) else (self._heading_to(view) or "")
-        if here in self.layout.chargers and here not in taken:
+        if here in self._charger_nodes and here not in taken:
             return here  # distance 0: the nearest (and no distance table from here needed)
         distances = self._distances_to(here) if here else {}
         free = [c for c in self.chargers if c not in taken] or self.chargers
