@@ -1051,7 +1051,9 @@ class FleetManager:
             lane, after = committed[-2], committed[-1]
             start, heading_to, start_ms = lane.resource, after.resource, lane.enter_ms
         carrying = bool(view.carried_rack)
-        forbidden = self._occupied_rack_nodes() if carrying else frozenset()
+        # The function, not the set: the plan kept in the table refers to the fleet's current
+        # rack nodes rather than to a set of its own time (see PlanRequest).
+        forbidden = self._occupied_rack_nodes if carrying else frozenset()
         hold = self.config.goal_hold_ms
         if job is None or job.phase == Phase.DONE:
             goal = self._charger_for(view)

@@ -63,8 +63,10 @@ _MAX_LEVELS = 8
 _DEADLINE_CHECK_EVERY = 256
 _ACTIONS = (pb.STEP_ACTION_HOLD, pb.STEP_ACTION_LIFT, pb.STEP_ACTION_SET_DOWN)
 _FREE_CACHE_SIZE = 1024  # least recently used first out; each entry holds an ``avoid`` set,
-_FREE_CACHE_NODES = 1_000_000  # and those sets hold this many nodes at most in all (a loaded
-# robot avoids every rack node: 16,000 on the MovingAI map, half a megabyte per entry)
+_FREE_CACHE_NODES = 250_000  # and those sets hold this many nodes at most in all (a loaded
+# robot avoids every rack node: 16,000 on the MovingAI map, nearly a megabyte per entry; an
+# entry with the rack nodes of before a rack moved is not asked for again, and at 800 robots
+# racks move twice a second: a million nodes were 60 sets, 55 MB, almost all of them dead)
 _STOP_CACHE_SIZE = 65536
 _VIRTUAL = FOREVER + 1  # window key of the virtual origin of a plan starting mid-lane
 _RETIME_SLACK_MS = 3000  # a timed route this much later than its route search predicted: try more
@@ -168,8 +170,14 @@ class PlanRequest:
     ``carrying``: the robot is loaded while it moves, so it may not enter ``loaded_forbidden``
     (the nodes holding racks; the start and goal nodes are exempt, so one set serves every
     loaded robot: on the MovingAI map it holds 16,000 nodes, and a copy per request kept in
-    every loaded robot's plan was tens of megabytes per hundred loaded robots). ``avoid``:
-    resources never to use (the start node is exempt).
+    every loaded robot's plan was tens of megabytes per hundred loaded robots). It may also
+    be a function returning that set, called each time a search for the request starts: the
+    fleet manager passes its current rack nodes so, and a request the table plans again
+    later (the repair step replanning robots it moves) sees the racks where they stand then.
+    Given the set itself, each loaded robot's plan kept the set of its own time, rebuilt
+    after every rack moved: 175 sets of 16,000 nodes, 92 MB, for 287 loaded robots at 800
+    robots (``benchmarks/fleet_cpu.py``, 400 s). ``avoid``: resources never to use (the
+    start node is exempt).
     ``blocks``: extra hard blocks for this search; ``slow``: extra slow zones (region 3).
     ``ignore_owners``: owners whose intervals do not bind this robot (its own region-2 block).
     ``max_expansions`` / ``deadline_s``: search budget (states expanded / wall-clock seconds).
@@ -189,7 +197,7 @@ class PlanRequest:
     start_action: int = pb.STEP_ACTION_HOLD
     heading_to: str | None = None
     carrying: bool = False
-    loaded_forbidden: frozenset[str] = frozenset()
+    loaded_forbidden: frozenset[str] | Callable[[], frozenset[str]] = frozenset()
     avoid: frozenset[str] = frozenset()
     blocks: Spans = field(default_factory=dict)
     slow: Spans = field(default_factory=dict)
@@ -1279,9 +1287,13 @@ class ReservationTable:
         query = self.query(request)
         if request.prefix and not self.steps_free(request.owner, request.prefix, request):
             raise NoPlan(request.owner, "the steps it is committed to are taken")
-        # Searched only when read (see FreeOptimum), with the request's own budget: this
-        # query, not the repair's narrower one below.
-        free = FreeOptimum(self._free_lower_bound(query), functools.partial(self._free_ms, query))
+        # Searched only when read (see FreeOptimum), with the request's own budget, not the
+        # repair's narrower one below; from the request, not this query, which holds the
+        # loaded robot's rack nodes as they are now: every plan kept in the table held the
+        # set of its own time so (see PlanRequest).
+        free = FreeOptimum(
+            self._free_lower_bound(query), functools.partial(self._free_ms_of, request)
+        )
         if budget is not None:
             if budget.left <= 0:
                 raise NoPlan(request.owner, "repair budget exhausted")
@@ -1327,6 +1339,9 @@ class ReservationTable:
     def _free_ms(self, query: Query) -> int:
         return self._free_timing(query)[0]
 
+    def _free_ms_of(self, request: PlanRequest) -> int:
+        return self._free_ms(self.query(request))
+
     def _free_lower_bound(self, query: Query) -> int:
         """A lower bound of the reservation-free travel time of ``query``: the start action,
         then the goal distance from rest to rest at the robot's limits (for a mid-lane start,
@@ -1351,8 +1366,11 @@ class ReservationTable:
             hold = self.config.default_goal_hold_ms
         # The avoided sets are referenced, not copied (see PlanRequest): exemptions go apart.
         avoid, exempt = request.avoid, frozenset({request.start})
-        if request.carrying and request.loaded_forbidden:
-            avoid = request.loaded_forbidden | avoid if avoid else request.loaded_forbidden
+        forbidden = request.loaded_forbidden if request.carrying else frozenset()
+        if callable(forbidden):
+            forbidden = forbidden()
+        if forbidden:
+            avoid = forbidden | avoid if avoid else forbidden
             if request.goal not in request.avoid:
                 exempt = frozenset({request.start, request.goal})
         if request.deadline_s is not None:

@@ -423,6 +423,32 @@ def test_the_rack_nodes_follow_the_racks_as_robots_carry_them(layout):
     assert run.fleet._occupied_rack_nodes() == frozenset(run.world.rack_at)
 
 
+def _forbidden_now(request) -> frozenset[str]:
+    forbidden = request.loaded_forbidden
+    return forbidden() if callable(forbidden) else forbidden
+
+
+def test_loaded_robots_plans_kept_in_the_table_read_the_racks_where_they_stand_now(layout):
+    # Each loaded robot's plan used to keep the rack nodes of its own time, a set rebuilt
+    # after every rack moved: memory that grew with the loaded robots (92 MB at 800).
+    run = Run(layout, generate_scenario(layout, 3, robots=12, humans=0, duration_s=240))
+    seen: dict[str, tuple[object, frozenset[str]]] = {}  # owner: (plan, racks when first seen)
+    outlived_a_rack_move = 0
+    while run.world.t_ms < 200_000:
+        run.until(run.world.t_ms + 1_000)
+        racks_now = run.fleet._occupied_rack_nodes()
+        for owner, plan in run.fleet.table.plans.items():
+            if not plan.request.carrying:
+                continue
+            assert _forbidden_now(plan.request) == racks_now, owner
+            earlier = seen.get(owner)
+            if earlier is not None and earlier[0] is plan and earlier[1] != racks_now:
+                outlived_a_rack_move += 1
+            elif earlier is None or earlier[0] is not plan:
+                seen[owner] = (plan, racks_now)
+    assert outlived_a_rack_move >= 10, "plans kept while racks moved were checked"
+
+
 def _fetching_run(layout) -> tuple[Run, str]:
     orders = [OrderSpec(at_s=0.5, id="o1", rack="R001")]
     run = Run(layout, few_robots(orders, robots=2))

@@ -726,6 +726,38 @@ def test_a_loaded_robot_may_end_on_a_forbidden_goal_and_the_set_is_shared_not_co
     assert "g3_1" not in table.query(avoided).exempt, "an avoided goal stays avoided"
 
 
+def test_a_loaded_robots_request_given_a_function_reads_the_racks_each_time_it_is_planned():
+    layout = grid(4, 3, racks={"R1": "g1_1"})
+    table = ReservationTable(ResourceGraph.from_layout(layout))
+    racks: set[str] = set()
+    request = PlanRequest(
+        "r1", "g0_1", "g3_1", 0, carrying=True, loaded_forbidden=lambda: frozenset(racks)
+    )
+    first = table.submit(request)
+    assert "g1_1" in first.nodes, "no rack in the way yet: straight through"
+    racks.add("g1_1")  # a rack set down there since
+    again = table.replan("r1")
+    assert "g1_1" not in again.nodes
+    assert again.request.loaded_forbidden is request.loaded_forbidden
+    unloaded = dataclasses.replace(request, carrying=False)
+    assert "g1_1" not in table.query(unloaded).avoid, "only a loaded robot keeps off racks"
+
+
+def test_a_plans_free_optimum_read_later_sees_the_racks_then_not_the_set_of_its_query():
+    # The optimum's search was kept as a closure over the plan's query, and with it the rack
+    # nodes of the plan's time: each plan kept in the table held a set of its own.
+    layout = grid(4, 3, racks={"R1": "g1_1"})
+    table = ReservationTable(ResourceGraph.from_layout(layout))
+    racks: set[str] = set()
+    loaded = PlanRequest(
+        "r1", "g0_1", "g3_1", 0, carrying=True, loaded_forbidden=lambda: frozenset(racks)
+    )
+    plan = table.plan(loaded)
+    straight = table.plan(PlanRequest("r2", "g0_1", "g3_1", 0)).free_optimum_ms
+    racks.add("g1_1")
+    assert plan.free_optimum_ms > straight, "searched when read, around the rack set down since"
+
+
 def test_a_slow_zone_makes_the_robot_crawl_through_it_only_while_it_lasts():
     table = corridor_table()
     zone = ["a3|a4", "a4", "a4|a5"]
