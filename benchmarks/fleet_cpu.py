@@ -23,11 +23,15 @@ runs with the real-time allowances (no cycle budget), ``--commit-ms`` (default
 again (0: planned from where it was seen, as before that allowance). ``collector``: the
 garbage collector's time and longest pause per generation, with it tuned as the services
 run it (:mod:`services.common.heap`) or, ``--collector default``, with CPython's defaults.
-Each window also counts the orders done by its end and the deliveries under way then
-(``done``, ``delivering``): the warehouse's throughput, and where it piles up. ``job_legs_s``:
-how long the jobs took, leg by leg (:func:`benchmarks.scale.job_legs`); a
-run of 1,500 s at 100 robots measures the job cycle that :data:`benchmarks.scale.JOB_CYCLE_S`
-assumes. **Baseline in
+``large_sets_at_end``: the frozensets of over ``LARGE_SET`` members the process holds at
+the end (count and MB), beside ``loaded_plans_at_end``, the loaded robots' plans in the
+table: the rack-node sets (``python -m benchmarks.fleet_cpu --duration 400
+--baseline-robots 0``: 9 sets, 4.7 MB, for 288 loaded robots; 171 sets, 89.7 MB, before
+d7933b5, the same plans). Each window also counts the orders done by its end and the
+deliveries under way then (``done``, ``delivering``): the warehouse's throughput, and where
+it piles up. ``job_legs_s``: how long the jobs took, leg by leg
+(:func:`benchmarks.scale.job_legs`); a run of 1,500 s at 100 robots measures the job cycle
+that :data:`benchmarks.scale.JOB_CYCLE_S` assumes. **Baseline in
 the same run**: the same at ``baseline_robots`` robots (default 50).
 
 Run: ``python -m benchmarks fleet_cpu`` (800 robots, 150 s: about two minutes), or
@@ -41,6 +45,7 @@ from __future__ import annotations
 import gc
 import hashlib
 import json
+import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -59,6 +64,8 @@ NAME = "fleet_cpu"
 WINDOW_S = 30.0
 """Sim seconds per CPU window."""
 DONE = pb.ORDER_STATUS_CODE_DONE
+LARGE_SET = 1000
+"""Members above which :func:`large_sets` counts a frozenset."""
 
 
 @dataclass(frozen=True)
@@ -199,7 +206,19 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         "job_legs_s": job_legs(reached),
         "windows": windows,
         "plans_digest": digest.hexdigest()[:16],
+        "large_sets_at_end": large_sets(),
+        "loaded_plans_at_end": sum(1 for p in fleet.table.plans.values() if p.request.carrying),
     }
+
+
+def large_sets(members: int = LARGE_SET) -> dict[str, float]:
+    """The frozensets of over ``members`` nodes the process holds, and their size: on the
+    MovingAI map the rack nodes a loaded robot may not enter are such a set (16,000 nodes,
+    half a megabyte), and each loaded robot's plan kept one of its own time before d7933b5
+    (171 sets, 89.7 MB, for 288 loaded robots at 400 s)."""
+    gc.collect()
+    found = [o for o in gc.get_objects() if type(o) is frozenset and len(o) > members]
+    return {"count": len(found), "mb": round(sum(sys.getsizeof(o) for o in found) / 1e6, 1)}
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

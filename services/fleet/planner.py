@@ -175,9 +175,9 @@ class PlanRequest:
     fleet manager passes its current rack nodes so, and a request the table plans again
     later (the repair step replanning robots it moves) sees the racks where they stand then.
     Given the set itself, each loaded robot's plan kept the set of its own time, rebuilt
-    after every rack moved: 175 sets of 16,000 nodes, 92 MB, for 287 loaded robots at 800
-    robots (``benchmarks/fleet_cpu.py``, 400 s). ``avoid``: resources never to use (the
-    start node is exempt).
+    after every rack moved: 171 sets of 16,000 nodes, 90 MB, for 288 loaded robots at 800
+    robots (``benchmarks/fleet_cpu.py``, 400 s; 9 sets with the function). ``avoid``:
+    resources never to use (the start node is exempt).
     ``blocks``: extra hard blocks for this search; ``slow``: extra slow zones (region 3).
     ``ignore_owners``: owners whose intervals do not bind this robot (its own region-2 block).
     ``max_expansions`` / ``deadline_s``: search budget (states expanded / wall-clock seconds).
