@@ -726,13 +726,18 @@ def test_a_loaded_robot_may_end_on_a_forbidden_goal_and_the_set_is_shared_not_co
     assert "g3_1" not in table.query(avoided).exempt, "an avoided goal stays avoided"
 
 
-def test_a_loaded_robots_request_given_a_function_reads_the_racks_each_time_it_is_planned():
-    layout = grid(4, 3, racks={"R1": "g1_1"})
-    table = ReservationTable(ResourceGraph.from_layout(layout))
+def _loaded_robot_reading_racks_live() -> tuple[ReservationTable, set[str], PlanRequest]:
+    """A table, the racks in it (none yet), and a loaded robot's request reading them."""
+    table = ReservationTable(ResourceGraph.from_layout(grid(4, 3, racks={"R1": "g1_1"})))
     racks: set[str] = set()
     request = PlanRequest(
         "r1", "g0_1", "g3_1", 0, carrying=True, loaded_forbidden=lambda: frozenset(racks)
     )
+    return table, racks, request
+
+
+def test_a_loaded_robots_request_given_a_function_reads_the_racks_each_time_it_is_planned():
+    table, racks, request = _loaded_robot_reading_racks_live()
     first = table.submit(request)
     assert "g1_1" in first.nodes, "no rack in the way yet: straight through"
     racks.add("g1_1")  # a rack set down there since
@@ -746,12 +751,7 @@ def test_a_loaded_robots_request_given_a_function_reads_the_racks_each_time_it_i
 def test_a_plans_free_optimum_read_later_sees_the_racks_then_not_the_set_of_its_query():
     # The optimum's search was kept as a closure over the plan's query, and with it the rack
     # nodes of the plan's time: each plan kept in the table held a set of its own.
-    layout = grid(4, 3, racks={"R1": "g1_1"})
-    table = ReservationTable(ResourceGraph.from_layout(layout))
-    racks: set[str] = set()
-    loaded = PlanRequest(
-        "r1", "g0_1", "g3_1", 0, carrying=True, loaded_forbidden=lambda: frozenset(racks)
-    )
+    table, racks, loaded = _loaded_robot_reading_racks_live()
     plan = table.plan(loaded)
     straight = table.plan(PlanRequest("r2", "g0_1", "g3_1", 0)).free_optimum_ms
     racks.add("g1_1")
