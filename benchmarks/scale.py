@@ -52,7 +52,10 @@ and has not moved for more than ``stuck_s`` sim seconds (the longest such stilln
 reported too). The monitor reads robot states once per sim second. Each sample of the
 series also has the fleet's reservation table sizes from its health beacon
 (``fleet_table``: timelines, owners, intervals, writes pending expiry, timelines due for
-pruning), to tell memory that follows the work in progress from memory that grows with time.
+pruning), to tell memory that follows the work in progress from memory that grows with time,
+the robots without a plan (``failed_robots``), and the fleet's searches for plans so far by
+outcome (``fleet_searches``: ``planned``, ``budget``: gave up, its budget spent, ``blocked``:
+none in the free windows), each with the wall time they took (``_ms``).
 
 **Baseline in the same run**: the same stack and map at ``baseline_robots`` robots (default
 50) with the order rate scaled in proportion, same duration; and, in each run, the offered
@@ -630,6 +633,10 @@ def _measure(
         row.update(monitor.counts())
         row["fleet_queued"] = fleet.get("queued_orders")
         row["busy_robots"] = fleet.get("busy_robots")
+        row["failed_robots"] = fleet.get("failed_robots")
+        row["fleet_searches"] = {
+            k.removeprefix("searches_"): v for k, v in fleet.items() if k.startswith("searches_")
+        }
         row["fleet_table"] = {
             k.removeprefix("table_"): v for k, v in fleet.items() if k.startswith("table_")
         }
@@ -753,7 +760,7 @@ def _figures(
                 "plans_kept_ahead",
                 "held_robots",
                 "failed_robots",
-                *(k for k in health.get("fleet", {}) if k.startswith("table_")),
+                *(k for k in health.get("fleet", {}) if k.startswith(("table_", "searches_"))),
             )
         },
         "peak_memory_mb": peak,

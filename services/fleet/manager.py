@@ -134,6 +134,12 @@ _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, near
 _PHYSICAL = (Kind.PHYSICAL,)
 
 
+def _failure_class(reason: str) -> str:
+    """``budget`` when a search gave up (its expansion, time or repair budget spent: a plan
+    may exist), else ``blocked`` (none exists in the free windows)."""
+    return "budget" if "budget exhausted" in reason else "blocked"
+
+
 def _human_owner(human_id: str) -> str:
     return f"human:{human_id}"
 
@@ -272,6 +278,11 @@ class FleetManager:
         self.ignored_states = 0  # robot states of unknown robots or on unknown resources
         self.latencies_us: deque[int] = deque(maxlen=LATENCIES_KEPT)  # the latest plans
         self.plans_made = 0
+        # Searches for a robot's plan, by outcome: how many, and the wall time they took (ms,
+        # summed). A search that finds nothing spends its whole budget: under congestion the
+        # failed searches are where a cycle's time goes.
+        self.searches_ms = {"planned": 0.0, "budget": 0.0, "blocked": 0.0}
+        self.searches = {"planned": 0, "budget": 0, "blocked": 0}
         self.withdrawn_plans = 0  # queued plans whose reservations were gone (see flush)
         self.plans_kept_ahead = 0  # plans beginning with the robot's current plan (real time)
         self._holding = 0  # nesting of _hold_place replanning others
@@ -1165,11 +1176,14 @@ class FleetManager:
             moved_after = self.now_ms + self._commit_ms
             plan = self.table.submit(request, protected=protected, now_ms=moved_after)
         except NoPlan as exc:
-            self._failed(view, exc.reason)
+            self._searched(_failure_class(exc.reason), started)
+            self._failed(view, exc.reason, request.goal)
             return False
         except ReservationConflict as exc:  # its old reservation no longer fits either
-            self._failed(view, str(exc))
+            self._searched("blocked", started)
+            self._failed(view, str(exc), request.goal)
             return False
+        self._searched("planned", started)
         latency_us = int((time.perf_counter() - started) * 1e6)
         self.latencies_us.append(latency_us)
         self.plans_made += 1
@@ -1188,6 +1202,10 @@ class FleetManager:
                     self.jobs.get(other.job),
                 )
         return True
+
+    def _searched(self, outcome: str, started: float) -> None:
+        self.searches[outcome] += 1
+        self.searches_ms[outcome] += (time.perf_counter() - started) * 1000
 
     def _send(
         self,
@@ -1220,8 +1238,8 @@ class FleetManager:
             )
         )
 
-    def _failed(self, view: RobotView, reason: str) -> None:
-        log.info("no plan", extra={"robot": view.id, "reason": reason})
+    def _failed(self, view: RobotView, reason: str, goal: str) -> None:
+        log.info("no plan", extra={"robot": view.id, "reason": reason, "goal": goal})
         if view.failing_since_ms is None:
             view.failing_since_ms = self.now_ms
         view.failures += 1
@@ -1235,6 +1253,8 @@ class FleetManager:
                     "failing_s": failing_ms // 1000,
                     "attempts": view.failures,
                     "resource": view.resource,
+                    "goal": goal,
+                    "loaded": bool(view.carried_rack),
                     "reason": reason,
                 },
             )

@@ -150,6 +150,30 @@ def test_a_return_trip_that_finds_no_plan_is_retried_after_retry_ms_not_every_cy
     assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
 
 
+def test_searches_are_counted_by_outcome_with_the_time_they_took(layout):
+    """A search that gave up on its budget and one that found no way are told apart from
+    the plans found (the fleet's health carries them: where a congested fleet's time goes)."""
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
+    table, refused = run.fleet.table, []
+    submit = table.submit
+
+    def refuse_the_return_twice(request, **kwargs):
+        job = run.fleet.jobs.get("o1")
+        if job is not None and job.phase.name == "RETURN" and len(refused) < 2:
+            reason = "expansion budget exhausted" if not refused else "no route in the windows"
+            refused.append(reason)
+            raise NoPlan(request.owner, reason)
+        return submit(request, **kwargs)
+
+    table.submit = refuse_the_return_twice  # type: ignore[method-assign]
+    run.until(150_000)
+    searches = run.fleet.searches
+    assert searches["budget"] == 1 and searches["blocked"] == 1
+    assert searches["planned"] == run.fleet.plans_made > 0
+    assert all(ms >= 0 for ms in run.fleet.searches_ms.values())
+    assert run.fleet.searches_ms["planned"] > 0
+
+
 @pytest.mark.parametrize("station_hold_ms", [None, 3_000])
 def test_robots_follow_each_other_at_a_station_a_pick_and_the_station_hold_apart(
     layout, station_hold_ms
