@@ -22,6 +22,14 @@ Choices where the notes leave room:
   station's bookings (robots planned to stand there for a pick). Robots delivering to the
   station chosen at assignment crossed the 800-robot map from end to end, and stood in line
   in front of it while nearer stations were free.
+* **Search budget**: a robot's search stops after ``plan_expansions`` states (counted, not
+  timed, so that lockstep runs do not depend on the machine), so that a robot with no way
+  to its goal costs a cycle little. A search that gave up on its budget is retried with
+  twice the budget, up to ``max_plan_expansions``, until one finds a plan: a loaded robot's
+  route across the large map from a station to storage far away needed 9,200 expansions,
+  and with 8,000 at every attempt the robot stood at the station for minutes (one robot of
+  the 50-robot baseline for 491 s), retried every ``retry_ms`` at the cost of a whole budget
+  each time, while the robots queued behind it waited for the station.
 * **When to replan** (each is published as a Replan event with its cause): a new phase of a
   job (``NEW_JOB``); a robot more than ``delay_replan_ms`` late on its plan (``DELAY``, at
   most once per ``delay_replan_ms``; below the planner's 1 s margin, since a robot later than
@@ -171,6 +179,7 @@ class FleetConfig:
     plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
     # lockstep runs must not depend on the machine's speed); a robot that gets no plan within
     # it fails and is retried, instead of a failing search exploring for seconds
+    max_plan_expansions: int = 64_000  # ... doubled at each retry after giving up, up to this
     refuge_expansions: int = 16_000  # the evasive manoeuvre: a robot's refuge searches stop
     # once they have spent this in all (each search gets plan_expansions / 4, for up to four
     # route speeds, at up to _EVASION_CANDIDATES refuges: 96,000, and at 800 robots a robot
@@ -220,6 +229,7 @@ class RobotView:
     planless_since_ms: int | None = None  # busy or free, yet without a plan, since then
     failing_since_ms: int | None = None  # no plan found for it since then (None: it has one)
     failures: int = 0  # ... in that many attempts
+    expansions: int = 0  # the search budget of its next plan (0: plan_expansions)
     failing_warned: bool = False
     evading: bool = False  # driving to a node out of a human's way
     published: Plan | None = None  # the plan last published for it (None after a stop) ...
@@ -1093,7 +1103,7 @@ class FleetManager:
             goal_hold_ms=hold,
             carrying=carrying,
             loaded_forbidden=forbidden,
-            max_expansions=self.config.plan_expansions,
+            max_expansions=view.expansions or self.config.plan_expansions,
             prefix=prefix,
         )
 
@@ -1176,7 +1186,12 @@ class FleetManager:
             moved_after = self.now_ms + self._commit_ms
             plan = self.table.submit(request, protected=protected, now_ms=moved_after)
         except NoPlan as exc:
-            self._searched(_failure_class(exc.reason), started)
+            outcome = _failure_class(exc.reason)
+            self._searched(outcome, started)
+            if outcome == "budget":
+                config = self.config
+                doubled = min(2 * request.max_expansions, config.max_plan_expansions)
+                view.expansions = max(doubled, config.plan_expansions)
             self._failed(view, exc.reason, request.goal)
             return False
         except ReservationConflict as exc:  # its old reservation no longer fits either
@@ -1221,6 +1236,7 @@ class FleetManager:
         view.plan_sent_ms = self.now_ms
         view.reserved = plan
         view.failing_since_ms, view.failures, view.failing_warned = None, 0, False
+        view.expansions = 0
         view.replan_at_ms = None
         view.goal = plan.request.goal
         view.goal_action = plan.request.goal_action

@@ -1180,7 +1180,11 @@ def timed_route(
 ) -> Timed:
     """Route and time ``query``: a route search per speed of ``route_speeds`` (fractions of
     the top speed) then stop-and-go, each timed by :func:`retime`, until a timing arrives
-    within a few seconds of its route's prediction; the earliest timed arrival wins."""
+    within a few seconds of its route's prediction; the earliest timed arrival wins.
+
+    A search that gives up on its budget (expansions or time) ends the tries: the next
+    speeds' searches cover the same states, and each spent the whole budget again (a robot
+    whose route needed 9,200 expansions, given 8,000, spent 24,000 per attempt)."""
     best: Timed | None = None
     spent = 0
     failure: NoPlan | None = None
@@ -1192,7 +1196,7 @@ def timed_route(
         except NoPlan as exc:
             spent += exc.expansions
             failure = exc
-            if exc.reason.startswith("time budget"):
+            if exc.reason.endswith("budget exhausted"):
                 break
             continue
         spent += timed.expansions

@@ -13,7 +13,7 @@ from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import is_lane
 from services.fleet import manager as manager_module
 from services.fleet.jobs import Phase
-from services.fleet.manager import FleetManager, Outbox, RealTime, RobotView
+from services.fleet.manager import FleetConfig, FleetManager, Outbox, RealTime, RobotView
 from services.fleet.planner import FreeOptimum, NoPlan, Plan, Step
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
 from services.sim.world import World
@@ -148,6 +148,40 @@ def test_a_return_trip_that_finds_no_plan_is_retried_after_retry_ms_not_every_cy
     run.until(150_000)
     assert 2 <= len(refused) <= 3, refused
     assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
+
+
+def _budgets_tried(run: Run) -> list[tuple[str, int]]:
+    """Records the search budget of every robot's plan request, with its robot."""
+    tried, submit = [], run.fleet.table.submit
+
+    def recording(request, **kwargs):
+        tried.append((request.owner, request.max_expansions))
+        return submit(request, **kwargs)
+
+    run.fleet.table.submit = recording  # type: ignore[method-assign]
+    return tried
+
+
+@pytest.mark.parametrize("ceiling", [10_000, 4])
+def test_a_search_that_gave_up_on_its_budget_is_retried_with_twice_the_budget(layout, ceiling):
+    """The search budget, doubled after each attempt that gave up, up to the ceiling, and
+    back to the base once a plan is found (a trip on this map needs 8 expansions); with a
+    ceiling below that, the robot is retried at the ceiling and never planned."""
+    config = FleetConfig(plan_expansions=2, max_plan_expansions=ceiling)
+    scenario = few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")], robots=1)
+    run = Run(layout, scenario, FleetManager(layout, config))
+    tried = _budgets_tried(run)
+    run.until(150_000)
+    budgets = [b for _, b in tried]
+    assert budgets[:3] == [min(2 * 2**k, ceiling) for k in range(3)]
+    assert max(budgets) <= ceiling and run.fleet.searches["budget"] >= 2
+    if ceiling == 4:
+        assert run.fleet.plans_made == 0 and set(budgets[1:]) == {4}
+        return
+    assert run.codes("o1")[-1] == S.ORDER_STATUS_CODE_DONE
+    # Each plan found (fetch, delivery, return, home) sends the next search back to the base.
+    assert all(b == 2 or b == 2 * a for a, b in itertools.pairwise(budgets))
+    assert budgets.count(2) >= 4
 
 
 def test_searches_are_counted_by_outcome_with_the_time_they_took(layout):

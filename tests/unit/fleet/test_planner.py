@@ -685,6 +685,19 @@ def test_avoided_resources_are_not_used_and_budgets_are_kept():
         table.plan(PlanRequest("r1", "g0_1", "g3_1", 0, max_expansions=1))
 
 
+def test_a_search_that_gives_up_on_its_budget_spends_it_once_not_once_per_route_speed():
+    wall = frozenset(f"g15_{y}" for y in range(29))  # the way round is at the far end
+    table = ReservationTable(ResourceGraph.from_layout(grid(30, 30, holes=wall)))
+    assert len(table.config.route_speeds) >= 1, "then stop-and-go: at least two searches"
+    request = PlanRequest("r1", "g0_0", "g29_0", 0, max_expansions=100)
+    with pytest.raises(NoPlan, match="expansion budget") as failed:
+        table.plan(request)
+    # One route search and its timing, each stopped at the budget (before: 564, every route
+    # speed's searches spending it again).
+    assert 100 < failed.value.expansions <= 2 * 101
+    assert table.plan(dataclasses.replace(request, max_expansions=100_000)).nodes[-1] == "g29_0"
+
+
 def test_a_loaded_robot_keeps_off_rack_nodes_an_unloaded_one_drives_under():
     layout = grid(4, 3, racks={"R1": "g1_1", "R2": "g2_1"})
     table = ReservationTable(ResourceGraph.from_layout(layout))
