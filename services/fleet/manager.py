@@ -88,6 +88,14 @@ Choices where the notes leave room:
   480 s every robot held a delivery and the warehouse stood still.
   Idle robots at chargers keep a rolling reservation of their charger, and a robot held
   for a worker keeps the place it was stopped on for as long as it is held.
+* **Holds expire**: a robot interrupted for a worker is held until the human-aware planner
+  releases it (:meth:`FleetManager.replan_robots`), which it does within a few seconds, once
+  the worker is planned; each interruption renews the hold. One still held
+  ``held_release_ms`` after its last interruption is released by the fleet itself (logged),
+  planned around whatever the table holds for the workers. Without it, a robot whose
+  release never came (the planner's interrupt request timed out after the fleet had carried
+  it out, so the planner never learnt which robots it held; or the planner restarted)
+  stood for good.
 * **An interruption stops its robots together**: the plans of every robot in one request
   are released before any of them holds its place. Each standing firm in turn, the plans
   of those after it (already held, so not moved) kept its place from it from where they
@@ -173,7 +181,7 @@ class FleetConfig:
     delay_replan_ms: int = 600  # under the planner's 1 s margin: later, others' plans are hit
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
-    held_warn_ms: int = 60_000  # a robot held for a worker this long is logged, once
+    held_release_ms: int = 30_000  # a hold this old (since its last interruption) expires
     failing_warn_ms: int = 60_000  # a robot no plan was found for this long is logged, once
     planless_ms: int = 10_000  # a robot with work standing this long without a plan is planned
     plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
@@ -225,7 +233,6 @@ class RobotView:
     held: bool = False  # interrupted by a human action: stays until told to replan
     held_since_ms: int = 0  # ... since then ...
     held_for: str = ""  # ... for this (the interruption's reason)
-    held_warned: bool = False
     planless_since_ms: int | None = None  # busy or free, yet without a plan, since then
     failing_since_ms: int | None = None  # no plan found for it since then (None: it has one)
     failures: int = 0  # ... in that many attempts
@@ -507,9 +514,8 @@ class FleetManager:
         )
         for robot_id in chosen:
             view = self.robots[robot_id]
-            if not view.held:
-                view.held, view.held_since_ms, view.held_for = True, self.now_ms, reason
-                view.held_warned = False
+            # Each interruption renews the hold (see "Holds expire").
+            view.held, view.held_since_ms, view.held_for = True, self.now_ms, reason
         # All of them stop: none of their plans will be driven. Released one by one as each
         # stood firm, the plans of those after it (held, so not moved) kept its place from it
         # from where they would have passed it on.
@@ -825,14 +831,14 @@ class FleetManager:
         job = self.jobs.get(view.job)
         if view.held:
             held_ms = self.now_ms - view.held_since_ms
-            if held_ms >= self.config.held_warn_ms and not view.held_warned:
-                # Only the human-aware planner releases it: a robot held this long is one it
-                # forgot, or a worker's planning that keeps failing. Said once per hold.
-                view.held_warned = True
-                log.warning(
-                    "robot held for a worker for long",
-                    extra={"robot": view.id, "held_s": held_ms // 1000, "for": view.held_for},
-                )
+            if held_ms < self.config.held_release_ms:
+                return
+            log.warning(
+                "robot held for a worker for long: released",
+                extra={"robot": view.id, "held_s": held_ms // 1000, "for": view.held_for},
+            )
+            view.held = False
+            self._plan_current(view, job, pb.REPLAN_CAUSE_HUMAN_PLAN, "hold expired")
             return
         if view.mode == "decommissioned":
             return

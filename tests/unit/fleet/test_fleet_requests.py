@@ -69,23 +69,31 @@ def test_interrupt_holds_robots_until_told_to_replan():
     assert world.robots["r1"].node in ("a0", "a1")
 
 
-def test_a_robot_held_for_long_is_logged_once_and_counted(caplog):
-    """Only the human-aware planner releases a held robot: one it forgot would stand for
-    good, so a hold past ``held_warn_ms`` is said (once) with what it was held for."""
+def test_a_hold_expires_held_release_ms_after_the_last_interruption(caplog):
+    """The human-aware planner releases the robots it holds within seconds; one it never
+    released (its request timed out after the fleet had carried it out, or it restarted)
+    would stand for good. Each interruption renews the hold; past ``held_release_ms`` the
+    fleet releases the robot itself, says so, and plans it."""
     _layout, world, fleet = setup({"r1": "a3"})
     cycle(world, fleet, 2)
     request(fleet, world, interrupt=pb.InterruptRobots(robot_ids=["r1"], reason="plan for w1"))
+    cycle(world, fleet, 100)
     request(fleet, world, interrupt=pb.InterruptRobots(robot_ids=["r1"], reason="plan for w2"))
-    held_ms = fleet.config.held_warn_ms
-    cycle(world, fleet, held_ms // 100 - 5)
+    held_ms = fleet.config.held_release_ms
+    outs = cycle(world, fleet, held_ms // 100 - 5)
+    assert fleet.robots["r1"].held and not any(o.plans for o in outs), "renewed at 10 s"
     assert "held for a worker" not in caplog.text
-    cycle(world, fleet, 20)
-    warnings = [r for r in caplog.records if r.getMessage() == "robot held for a worker for long"]
+    outs = cycle(world, fleet, 20)
+    assert not fleet.robots["r1"].held
+    assert any(p.robot_id == "r1" for o in outs for p in o.plans), "planned once released"
+    warnings = [
+        r for r in caplog.records if r.getMessage() == "robot held for a worker for long: released"
+    ]
     assert len(warnings) == 1
     assert warnings[0].robot == "r1" and warnings[0].held_s == held_ms // 1000
-    assert warnings[0].__dict__["for"] == "plan for w1", "held since the first interruption"
-    request(fleet, world, replan=pb.ReplanRobots(all_held=True))
-    assert not fleet.robots["r1"].held
+    assert warnings[0].__dict__["for"] == "plan for w2", "the latest interruption's"
+    cycle(world, fleet, 100)
+    assert world.robots["r1"].node in ("a0", "a1"), "home, as before the interruptions"
 
 
 def test_a_robot_without_a_plan_for_long_is_logged_once_per_episode(caplog, monkeypatch):

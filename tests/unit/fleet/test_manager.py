@@ -898,9 +898,12 @@ def test_robots_interrupted_together_hold_their_places_whatever_the_others_drove
 
 
 def test_a_robot_held_for_a_worker_longer_than_a_park_keeps_its_place_reserved(layout):
-    """A held robot waits for the human-aware planner, however long: the place it stands on
-    stays reserved past ``park_ms`` (others would be planned into it)."""
-    run = Run(layout, few_robots([], robots=2))
+    """A held robot waits for the human-aware planner, however long (its hold made to
+    outlast ``park_ms`` here): the place it stands on stays reserved past ``park_ms``
+    (others would be planned into it)."""
+    park_ms = FleetConfig().park_ms
+    config = FleetConfig(held_release_ms=park_ms + 60_000)
+    run = Run(layout, few_robots([], robots=2), FleetManager(layout, config))
     run.until(2_000)
     fleet = run.fleet
     robot = fleet.robots[sorted(fleet.robots)[0]]
