@@ -147,6 +147,7 @@ class Options:
     steps_per_tick: int = 1  # sim --steps-per-tick: the services act every N 100 ms steps
     out: str = ""  # result file; default benchmarks/results/scale.json
     keep: str = ""  # keep each run's folder (service logs, scenario, layout) under this one
+    log_level: str = "WARNING"  # the services' log level (INFO: every plan not found, ...)
 
 
 def parse_options(argv: list[str] | None = None) -> Options:
@@ -547,7 +548,7 @@ def run_stack(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         "AISLE_SITE": site,
         "AISLE_CONNECT": endpoint,
         "AISLE_LAYOUT": str(layout_path),
-        "AISLE_LOG_LEVEL": "WARNING",
+        "AISLE_LOG_LEVEL": options.log_level,
         "AISLE_API_TOKEN": secrets.token_hex(16),
         "AISLE_DATABASE_URL": f"sqlite:///{workdir / 'gateway.db'}",
         "AISLE_PORT": str(http_port),
