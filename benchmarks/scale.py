@@ -53,7 +53,9 @@ reported too). The monitor reads robot states once per sim second. Each sample o
 series also has the fleet's reservation table sizes from its health beacon
 (``fleet_table``: timelines, owners, intervals, writes pending expiry, timelines due for
 pruning), to tell memory that follows the work in progress from memory that grows with time,
-the robots without a plan (``failed_robots``), and the fleet's searches for plans so far by
+the robots without a plan (``failed_robots``), those held for a worker, interrupted (to be
+planned again), evading a worker, and busy without a plan (``fleet_robots``), and the fleet's
+searches for plans so far by
 outcome (``fleet_searches``: ``planned``, ``budget``: gave up, its budget spent, ``blocked``:
 none in the free windows), each with the wall time they took (``_ms``).
 
@@ -635,6 +637,10 @@ def _measure(
         row["fleet_queued"] = fleet.get("queued_orders")
         row["busy_robots"] = fleet.get("busy_robots")
         row["failed_robots"] = fleet.get("failed_robots")
+        row["fleet_robots"] = {
+            k.removesuffix("_robots"): fleet.get(k)
+            for k in ("held_robots", "interrupted_robots", "evading_robots", "planless_robots")
+        }
         row["fleet_searches"] = {
             k.removeprefix("searches_"): v for k, v in fleet.items() if k.startswith("searches_")
         }
@@ -761,6 +767,10 @@ def _figures(
                 "plans_kept_ahead",
                 "held_robots",
                 "failed_robots",
+                "interrupted_robots",
+                "evading_robots",
+                "safety_stopped_robots",
+                "planless_robots",
                 *(k for k in health.get("fleet", {}) if k.startswith(("table_", "searches_"))),
             )
         },

@@ -321,6 +321,24 @@ class FleetManager:
         self._event_seq = itertools.count(1)
         self._out = Outbox()
 
+    def robot_counts(self) -> dict[str, int]:
+        """The robots by state, for the health beacon: with a job (``busy_robots``), held for
+        a worker, failed (no plan found, retried), interrupted (to be planned again), evading
+        a worker, in a safety stop, and with work but neither a plan nor a hold
+        (``planless_robots``: the watchdog's). Where robots that stand without a plan are."""
+        views = self.robots.values()
+        return {
+            "busy_robots": sum(1 for v in views if v.job),
+            "held_robots": sum(1 for v in views if v.held),
+            "failed_robots": sum(1 for v in views if v.mode == "failed"),
+            "interrupted_robots": sum(1 for v in views if v.mode == "interrupted"),
+            "evading_robots": sum(1 for v in views if v.evading),
+            "safety_stopped_robots": sum(1 for v in views if v.safety_stopped),
+            "planless_robots": sum(
+                1 for v in views if v.mode in ("busy", "free") and not v.plan_id and not v.held
+            ),
+        }
+
     # inputs -----------------------------------------------------------------------------
     def sync_world(self, snapshot: pb.WorldSnapshot) -> None:
         """Adopt the simulator's world state (at start, or after a restart of either).

@@ -113,9 +113,7 @@ class FleetLoop:
         manager = self.manager
         return {
             "robots": len(manager.robots),
-            "busy_robots": sum(1 for v in manager.robots.values() if v.job),
-            "held_robots": sum(1 for v in manager.robots.values() if v.held),
-            "failed_robots": sum(1 for v in manager.robots.values() if v.mode == "failed"),
+            **manager.robot_counts(),
             "open_orders": len(self._open_orders.statuses),
             "queued_orders": len(manager.queue),
             "jobs_kept": len(manager.jobs),

@@ -184,6 +184,22 @@ def test_a_search_that_gave_up_on_its_budget_is_retried_with_twice_the_budget(la
     assert budgets.count(2) >= 4
 
 
+def test_the_robots_are_counted_by_state_for_the_health_beacon(layout):
+    run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")], robots=4))
+    run.until(3_000)
+    fleet = run.fleet
+    counts = fleet.robot_counts()
+    assert counts["busy_robots"] == 1 and counts["held_robots"] == 0
+    first, second, third = sorted(fleet.robots)[:3]
+    fleet.interrupt([first], False, "a worker")
+    fleet._interrupt(fleet.robots[second])
+    fleet.robots[third].mode, fleet.robots[third].plan_id = "busy", ""
+    counts = fleet.robot_counts()
+    assert counts["held_robots"] == 1 and counts["interrupted_robots"] == 1
+    assert counts["planless_robots"] == 1, "busy without a plan, not held: the third only"
+    assert counts["failed_robots"] == counts["evading_robots"] == 0
+
+
 def test_searches_are_counted_by_outcome_with_the_time_they_took(layout):
     """A search that gave up on its budget and one that found no way are told apart from
     the plans found (the fleet's health carries them: where a congested fleet's time goes)."""
