@@ -96,6 +96,34 @@ def test_fleet_cpu_short_variant_decides_the_same_every_run(tmp_path: Path) -> N
     assert late["load"]["plans_digest"] != first["plans_digest"]
 
 
+def test_fleet_starved_short_variant_lets_the_world_move_on_while_a_starved_fleet_plans(
+    tmp_path: Path,
+) -> None:
+    """On 0.2 % of a core each fleet cycle stands for 500 times its wall time, so the world
+    takes more steps per cycle than on a whole core (a cycle that plans takes over 0.2 ms);
+    orders still get done on this small layout."""
+    args = ("--layout", "default", "--robots", "8", "--workers", "1", "--duration", "120")
+    data = _bench(
+        "fleet_starved",
+        tmp_path / "s.json",
+        *args,
+        "--share",
+        "0.002",
+        "--baseline-share",
+        "1",
+        timeout=300,
+    )
+    starved, whole = data["load"], data["baseline"]
+    assert (starved["share"], whole["share"]) == (0.002, 1.0)
+    for run in (starved, whole):
+        assert run["fleet_cycles"] > 0 and run["windows"] and run["searches"]["planned"] > 0
+        assert run["done"] > 0 and run["collisions"] == 0
+        assert run["windows"][-1]["sim_s"] >= 90
+    assert starved["sim_steps_per_cycle"] > whole["sim_steps_per_cycle"] >= 1
+    assert starved["fleet_cycles"] < whole["fleet_cycles"]
+    assert data["summary"].startswith("8 robots, 120 s, seed 1: share 0.002:")
+
+
 @pytest.mark.slow
 def test_soak_an_hour_at_10x(tmp_path: Path) -> None:
     """An hour of sim time (six minutes): no collision, no stuck robot, memory flat."""

@@ -1,0 +1,254 @@
+"""The fleet short of CPU, emulated in-process: how an 800-robot warehouse degrades.
+
+**Why.** The whole stack in real time (:mod:`benchmarks.scale`) tips into congestion when
+the machine is short of CPU (on half a core: orders done fall from about 500 to between 23
+and 298, robots stand for minutes without a plan), but such runs depend on the machine and
+on what else runs on it. This benchmark gives the fleet manager a fixed *share* of a core
+instead, and lets the warehouse move on meanwhile, so that commits can be compared on how
+the fleet copes.
+
+**Setup.** The scale benchmark's scenario (the MovingAI map ``warehouse-20-40-10-2-2``,
+``robots`` robots on their chargers, 10 workers, Poisson orders at
+:func:`benchmarks.scale.default_rate`, seed ``seed``) with a
+:class:`~services.sim.world.World`, a :class:`~services.fleet.manager.FleetManager` and a
+:class:`~services.hap.planner.HumanAwarePlanner` (``--mode nhir``, ``--interrupt local``,
+as the scale benchmark runs it, but without intention recognition) in one process. Each
+fleet cycle gets a real-time budget of ``share`` times :attr:`RealTime.budget_s`; the wall
+time ``w`` it took stands for ``w / share`` of real time, so the world and the human-aware
+planner then advance that long (in 100 ms steps, at least one) before the cycle's plans and
+commands reach the robots, as a fleet given ``share`` of a core would see them. The human-aware
+planner's requests are answered at once (their time is not charged to the fleet), and the
+other services get all the CPU they need. **Baseline in the same run**: the same with
+``baseline_share`` (default 1.0: the fleet on a whole core, which at 800 robots it uses
+about half of).
+
+**Reported**, per run and every ``WINDOW_S`` sim seconds: orders done, collisions, the
+fleet's robots by state (:meth:`FleetManager.robot_counts`: failed, interrupted, standing
+without a plan...), orders queued, plans the simulator rejected, the late robots taken first
+(``urgent_robots``) and the cycles cut short by the budget; at the end the robots that stood
+still for over ``stuck_s`` while holding a job, and the longest such stand. A seed's run is
+not exactly repeatable (the budget is wall time), so compare commits by several seeds.
+
+Run: ``python -m benchmarks fleet_starved`` (800 robots, 900 s, shares 0.25 and 1.0: about
+15 minutes), or ``python -m benchmarks.fleet_starved --share 0.35 --seed 2``; options also
+read ``AISLE_FLEET_STARVED_<OPTION>``. Writes ``benchmarks/results/fleet_starved.json``
+(``--out`` elsewhere).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from benchmarks.common import calibrate, parse_dataclass_options, write_result
+from benchmarks.scale import build_layout, default_rate, scale_scenario
+from services.common.heap import tune_collector
+from services.common.pb.aisle.v1 import aisle_pb2 as pb
+from services.fleet.manager import FleetManager, RealTime
+from services.hap.planner import HapConfig, HumanAwarePlanner
+from services.sim.world import SimConfig, World
+
+NAME = "fleet_starved"
+WINDOW_S = 30.0
+"""Sim seconds per reported window."""
+STEP_S = 0.1
+"""The world's step."""
+
+
+@dataclass(frozen=True)
+class Options:
+    """What to run (see the module docstring)."""
+
+    robots: int = 800
+    workers: int = 10
+    duration: float = 900.0
+    share: float = 0.25  # of a core for the fleet
+    baseline_share: float = 1.0  # the same run with this share (0: none)
+    seed: int = 1
+    stuck_s: float = 120.0  # a robot still this long while holding a job is stuck
+    layout: str = "large"  # "large" (MovingAI) or "default" (the short variant)
+    out: str = ""  # result file; default benchmarks/results/fleet_starved.json
+
+
+class _InProcessFleet:
+    """The fleet answering the human-aware planner at once, as its service does between
+    cycles (plans and commands published before the reply)."""
+
+    def __init__(self, fleet: FleetManager, world: World) -> None:
+        self.fleet, self.world = fleet, world
+
+    def request(self, request: pb.FleetRequest) -> pb.FleetReply:
+        self.fleet.observe(self.world.robot_states(), [])
+        reply = self.fleet.handle(request)
+        out = self.fleet.flush()
+        for command in out.commands:
+            self.world.apply_command(command)
+        for plan in out.plans:
+            self.world.apply_plan(plan)
+        return reply
+
+
+class _Stillness:
+    """How long each robot holding a job has stood on the same resource."""
+
+    def __init__(self) -> None:
+        self.since: dict[str, tuple[str, int]] = {}
+        self.longest_s = 0.0
+
+    def observe(self, states: pb.RobotStates, fleet: FleetManager, now_ms: int) -> None:
+        for state in states.robots:
+            view = fleet.robots.get(state.id)
+            if view is None or not view.job:
+                self.since.pop(state.id, None)
+                continue
+            where, since = self.since.get(state.id, ("", now_ms))
+            if where != state.node:
+                self.since[state.id] = (state.node, now_ms)
+                continue
+            self.longest_s = max(self.longest_s, (now_ms - since) / 1000)
+
+    def stuck(self, now_ms: int, bound_s: float) -> list[str]:
+        return sorted(r for r, (_w, t) in self.since.items() if now_ms - t > bound_s * 1000)
+
+
+def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
+    """The fleet on ``share`` of a core for ``options.duration`` sim seconds."""
+    if not 0 < share <= 1:
+        raise SystemExit(f"a share must be in (0, 1], not {share}")
+    workdir.mkdir(parents=True, exist_ok=True)
+    _path, layout = build_layout(options.layout, options.robots, workdir)
+    rate = default_rate(options.robots, options.layout)
+    scenario = scale_scenario(
+        layout, options.robots, options.workers, options.duration, options.seed, rate
+    )
+    world = World(layout, scenario, SimConfig(human_plans="hap"))
+    fleet = FleetManager(layout, graph=world.graph)
+    fleet.sync_world(world.snapshot())
+    hap = HumanAwarePlanner(
+        layout,
+        _InProcessFleet(fleet, world),
+        HapConfig(mode="nhir", interrupt="local"),
+        graph=world.graph,
+    )
+    tune_collector()
+    real_time = RealTime(budget_s=RealTime().budget_s * share)
+    events: list[pb.Event] = []
+    done: set[str] = set()
+    stillness = _Stillness()
+    windows: list[dict[str, Any]] = []
+    end_ms, window_end_ms = int(options.duration * 1000), int(WINDOW_S * 1000)
+    cycles = steps = 0
+    fleet_s = 0.0
+    while world.t_ms < end_ms:
+        states = world.robot_states()
+        stillness.observe(states, fleet, world.t_ms)
+        started = time.perf_counter()
+        fleet.observe(states, events)
+        out = fleet.step(world.t_ms, real_time)
+        spent = time.perf_counter() - started
+        fleet_s += spent
+        cycles += 1
+        for status in out.statuses:
+            if status.status == pb.ORDER_STATUS_CODE_DONE:
+                done.add(status.order_id)
+        events = []
+        for _ in range(max(1, math.ceil(spent / share / STEP_S - 1e-9))):
+            hap.observe(world.human_states(), world.robot_states())
+            for instruction in hap.step(world.t_ms).instructions:
+                world.apply_instruction(instruction)
+            step = world.step()
+            steps += 1
+            events += step.events
+            for order in step.orders:
+                fleet.add_order(order)
+            for assignment in step.assignments:
+                hap.assign(assignment)
+        for command in out.commands:
+            world.apply_command(command)
+        for plan in out.plans:
+            world.apply_plan(plan)
+        if world.t_ms >= window_end_ms:
+            window_end_ms += int(WINDOW_S * 1000)
+            windows.append(_window(world, fleet, done, stillness, options.stuck_s))
+            print(f"fleet_starved: share {share}: {json.dumps(windows[-1])}", flush=True)
+    final = _window(world, fleet, done, stillness, options.stuck_s)
+    return {
+        "share": share,
+        "robots": options.robots,
+        "workers": options.workers,
+        "sim_s": options.duration,
+        "seed": options.seed,
+        "fleet_cycles": cycles,
+        "sim_steps_per_cycle": round(steps / max(1, cycles), 2),
+        "fleet_wall_s": round(fleet_s, 1),
+        **final,
+        "longest_still_with_job_s": round(stillness.longest_s, 1),
+        "searches": dict(fleet.searches),
+        "deferred_robots": fleet.deferred_robots,
+        "windows": windows,
+    }
+
+
+def _window(
+    world: World, fleet: FleetManager, done: set[str], stillness: _Stillness, stuck_s: float
+) -> dict[str, Any]:
+    return {
+        "sim_s": round(world.t_ms / 1000, 1),
+        "done": len(done),
+        "collisions": int(world.counters.collisions),
+        "plans_rejected": int(world.counters.plans_rejected),
+        "queued_orders": len(fleet.queue),
+        **fleet.robot_counts(),
+        "stuck_robots": len(stillness.stuck(world.t_ms, stuck_s)),
+        "urgent_robots": fleet.urgent_robots,
+        "short_cycles": fleet.short_cycles,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run the fleet on its share and on the baseline share; write the result."""
+    options = parse_dataclass_options(
+        Options, "AISLE_FLEET_STARVED_", "python -m benchmarks.fleet_starved", __doc__, argv
+    )
+    calibration = calibrate()
+    with tempfile.TemporaryDirectory(prefix="aisle-fleet-starved-") as tmp:
+        load = run(options.share, options, Path(tmp) / "load")
+        baseline = (
+            run(options.baseline_share, options, Path(tmp) / "baseline")
+            if options.baseline_share
+            else None
+        )
+
+    def said(r: dict[str, Any]) -> str:
+        return (
+            f"share {r['share']}: {r['done']} orders done, {r['collisions']} collisions, "
+            f"{r['stuck_robots']} robots still over {options.stuck_s:.0f} s with a job, "
+            f"{r['failed_robots']} failed and {r['planless_robots']} without a plan at the end"
+        )
+
+    summary = f"{options.robots} robots, {options.duration:.0f} s, seed {options.seed}: "
+    summary += said(load) + ("; baseline " + said(baseline) if baseline else "")
+    result = {
+        "summary": summary,
+        "options": asdict(options),
+        "calibration": calibration,
+        "load": load,
+        "baseline": baseline,
+    }
+    if options.out:
+        path = Path(options.out)
+        path.write_text(json.dumps(result, indent=1) + "\n")
+    else:
+        path = write_result(NAME, result)
+    print(summary)
+    print(f"wrote {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
