@@ -49,7 +49,19 @@ Choices where the notes leave room:
     Whatever a robot waits for (its next phase, a delay replan, a retry) is a condition of
     its state, checked again each cycle, so deferring it loses nothing; but robots late
     enough to be replanned go first, before the round-robin (``urgent_robots`` counts
-    them): waiting for their turn, they ran into others' reservations. The robots then are
+    them): waiting for their turn, they ran into others' reservations. They get at most
+    ``URGENT_SHARE`` of the robots' time (at least one robot), and the round-robin the rest
+    (at least one robot), so that it always moves on: taking every late robot first, a
+    fleet short of CPU (800 robots, the stack on half a core) spent whole cycles on late
+    robots and their neighbours' replans, the round-robin stood still, and robots that had
+    reached their goal, been interrupted or failed waited minutes for their next plan: 325
+    robots still for over two minutes while holding a job, and the late robots they held
+    up made the next cycles' late ones. With the fleet on a quarter of a core
+    (``benchmarks/fleet_starved.py``, 800 robots, 900 s, seeds 1 and 2), late robots first
+    without a bound got 62 and 109 orders done, 181 and 272 robots failed at the end; within
+    half of the time 164 and 118, 107 and 148; within three quarters 169 and 157, 127 and
+    133. Collisions were few either way (1 and 0, 2 and 2, 1 and 3), so the late robots keep
+    the larger share. The robots then are
     planned from states at most a cycle old: an overloaded fleet that worked through every
     robot in one cycle took seconds, and planned robots from where they had been (the
     simulator rejected those plans, which made more work). Orders get their share of each
@@ -146,6 +158,7 @@ PRUNE_EVERY_MS = 15_000  # ... this often. An interval that ended cannot conflic
 # times as often, and pruning was a tenth of the fleet's CPU at 800 robots (same plans either
 # way: benchmarks/fleet_cpu.py's digest)
 PRUNE_SHARE = 0.2  # of a real-time cycle's budget, at most, for pruning (the rest: next cycles)
+URGENT_SHARE = 0.75  # of a real-time cycle's time for robots, at most, for the late ones first
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
 _PHYSICAL = (Kind.PHYSICAL,)
 
@@ -735,25 +748,34 @@ class FleetManager:
         robots = self._robots()
         count = len(robots)
         first = self._next_robot % count if count else 0
-        order = [(first + k) % count for k in range(count)]
-        urgent: list[int] = []
+        lap = [(first + k) % count for k in range(count)]
+        reached = 0
         if robots_until is not None:
             # Late robots first: past delay_replan_ms a robot runs into places reserved for
             # others, and waiting for its turn it had been 1.7 to 2.4 s late in each of the
-            # five collisions of a 900 s run at 800 robots.
-            urgent = [i for i in order if self._urgent(robots[i])]
+            # five collisions of a 900 s run at 800 robots. But within a share of the time
+            # (see "Real time").
+            urgent = [i for i in lap if self._urgent(robots[i])]
             if urgent:
                 chosen = set(urgent)
-                order = urgent + [i for i in order if i not in chosen]
+                lap = [i for i in lap if i not in chosen]
                 self.urgent_robots += len(urgent)
-        for k, index in enumerate(order):
+                urgent_until = time.perf_counter()
+                urgent_until += (robots_until - urgent_until) * URGENT_SHARE
+                for k, index in enumerate(urgent):
+                    if k and time.perf_counter() > urgent_until:
+                        break
+                    self._progress(robots[index])
+                    reached += 1
+        for k, index in enumerate(lap):
             if robots_until is not None and k and time.perf_counter() > robots_until:
-                later = order[max(k, len(urgent)) :]
-                self._next_robot = later[0] if later else first
-                self.deferred_robots += count - k
-                self.short_cycles += 1
+                self._next_robot = index
                 break
             self._progress(robots[index])
+            reached += 1
+        if reached < count:
+            self.deferred_robots += count - reached
+            self.short_cycles += 1
         self._assign(deadline)
         for view in self._robots():
             self._keep_reserved(view)

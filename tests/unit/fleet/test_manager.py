@@ -653,6 +653,32 @@ def test_a_budgeted_cycle_takes_a_late_robot_before_the_others(layout, monkeypat
     assert fleet.urgent_robots == 1
 
 
+def test_late_robots_that_fill_every_cycle_leave_the_round_robin_its_share(layout, monkeypatch):
+    """Three robots late in every cycle, each taking a second, and a 2.5 s budget: they get
+    half of it, and the round-robin still reaches every other robot within a few cycles.
+    (Taken first with the whole budget, they stopped it: at 800 robots on half a core, robots
+    that had reached their goal waited minutes for their next plan.)"""
+    run = Run(layout, few_robots([], robots=8))
+    run.until(2_000)
+    fleet, world = run.fleet, run.world
+    late = set(sorted(fleet.robots)[-3:])
+    monkeypatch.setattr(fleet, "_urgent", lambda view: view.id in late)
+    reached: list[str] = []
+    monkeypatch.setattr(fleet, "_progress", lambda view: reached.append(view.id))
+    readings = itertools.count()
+    monkeypatch.setattr(manager_module.time, "perf_counter", lambda: float(next(readings)))
+    cycles = []
+    for _ in range(6):
+        reached.clear()
+        fleet.step(world.t_ms, RealTime(budget_s=2.5))
+        cycles.append(list(reached))
+    assert all(set(c) & late for c in cycles), "a late robot first in every cycle"
+    assert all(len(set(c) & late) < 3 for c in cycles), "late ones within their share"
+    on_time = {r for c in cycles for r in c} - late
+    assert on_time == set(fleet.robots) - late, "every other robot reached"
+    assert fleet.short_cycles == 6 and fleet.urgent_robots == 18
+
+
 def test_without_a_budget_every_robot_is_moved_on_each_cycle(layout):
     run = Run(layout, few_robots([OrderSpec(at_s=0.5, id="o1", rack="R001")]))
     run.until(60_000)
