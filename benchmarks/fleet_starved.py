@@ -1,11 +1,11 @@
 """The fleet short of CPU, emulated in-process: how an 800-robot warehouse degrades.
 
 **Why.** The whole stack in real time (:mod:`benchmarks.scale`) tips into congestion when
-the machine is short of CPU (on half a core: orders done fall from about 500 to between 23
-and 298, robots stand for minutes without a plan), but such runs depend on the machine and
-on what else runs on it. This benchmark gives the fleet manager a fixed *share* of a core
-instead, and lets the warehouse move on meanwhile, so that commits can be compared on how
-the fleet copes.
+the machine is short of CPU (on one core shared with a busy loop: orders done fall from
+about 500 to between 23 and 298, robots stand for minutes without a plan), but such runs
+depend on the machine and on what else runs on it. This benchmark gives the fleet manager
+a fixed *share* of a core instead, and lets the warehouse move on meanwhile, so that
+commits can be compared on how the fleet copes.
 
 **Setup.** The scale benchmark's scenario (the MovingAI map ``warehouse-20-40-10-2-2``,
 ``robots`` robots on their chargers, 10 workers, Poisson orders at
