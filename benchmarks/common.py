@@ -134,6 +134,20 @@ def write_result(name: str, data: dict[str, Any]) -> Path:
     return path
 
 
+def write_result_or_out(name: str, data: dict[str, Any], out: str) -> Path:
+    """Write ``data`` to ``out`` as it is when given (a run kept apart, as the tests and
+    the experiments in ``docs/`` do), else as :func:`write_result`; print ``summary`` and
+    where it went. Returns the path written."""
+    if out:
+        path = Path(out)
+        path.write_text(json.dumps(data, indent=1) + "\n")
+    else:
+        path = write_result(name, data)
+    print(data.get("summary", ""))
+    print(f"wrote {path}")
+    return path
+
+
 OptionsT = TypeVar("OptionsT")
 
 

@@ -45,7 +45,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from benchmarks.common import calibrate, parse_dataclass_options, write_result
+from benchmarks.common import calibrate, parse_dataclass_options, write_result_or_out
 from benchmarks.scale import build_layout, default_rate, scale_scenario
 from services.common.heap import tune_collector
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -240,13 +240,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "load": load,
         "baseline": baseline,
     }
-    if options.out:
-        path = Path(options.out)
-        path.write_text(json.dumps(result, indent=1) + "\n")
-    else:
-        path = write_result(NAME, result)
-    print(summary)
-    print(f"wrote {path}")
+    write_result_or_out(NAME, result, options.out)
     return result
 
 
