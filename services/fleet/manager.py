@@ -1221,6 +1221,8 @@ class FleetManager:
             # robots was, 26 times in four minutes. The job is done: go home.
             assert job is not None
             return self._complete(job, view)
+        if job is None and view.resource and view.resource == self._charger_for(view):
+            return self._stay_home(view, cause, detail)
         request = self._request(view, job)
         if request is None:
             return False
@@ -1262,6 +1264,29 @@ class FleetManager:
                     0,
                     self.jobs.get(other.job),
                 )
+        return True
+
+    def _stay_home(self, view: RobotView, cause: int, detail: str) -> bool:
+        """A robot without a job, standing on its charger, is planned to stay there: it
+        holds its place (a worker's windows do not bind it, see :meth:`_hold_place`) and is
+        idle.
+        No search: the search for a plan that stays found the charger "not free" whenever a
+        worker's windows (safety region included) covered it, and the robot was marked
+        failed, given no work until a retry found the worker gone; over half of the failed
+        searches of an 800-robot fleet short of CPU were such robots, on the chargers beside
+        the aisle a worker walks. Published as a replan (the decision is one), no plan sent:
+        the robot stands. True (it is planned)."""
+        self._out.plans = [p for p in self._out.plans if p.robot_id != view.id]
+        plan = view.published
+        if view.sim_plan_id and plan is not None and plan.steps[-1].resource != view.resource:
+            # Its plan would take it away (an evasion, say): it must not drive on along it.
+            self._queue_stop(view.id, pb.ROBOT_COMMAND_KIND_STOP, "stays home")
+        view.mode, view.evading, view.plan_id = "idle", False, ""
+        view.goal, view.goal_action = view.resource, pb.STEP_ACTION_HOLD
+        view.failing_since_ms, view.failures, view.failing_warned = None, 0, False
+        view.replan_at_ms = None
+        self._hold_place(view, view.resource)
+        self._event(replan=pb.Replan(robot_id=view.id, cause=cause, detail=detail))  # type: ignore[arg-type]
         return True
 
     def _searched(self, outcome: str, started: float) -> None:

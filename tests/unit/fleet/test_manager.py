@@ -829,6 +829,30 @@ def _two_idle_robots(layout) -> tuple[FleetManager, RobotView, RobotView]:
     return fleet, first, second
 
 
+def test_an_idle_robot_on_its_charger_stays_there_around_a_workers_windows(layout):
+    """A worker's windows cover the charger an idle robot stands on (its safety region
+    reaches the chargers beside the aisle it walks): the robot stays home, idle, its place
+    held (a worker's windows do not bind where a robot is). Before, the search for a plan that stays
+    found the charger "not free", and the robot was marked failed, given no work until a
+    retry found the worker gone."""
+    fleet, first, second = _two_idle_robots(layout)
+    home, now = first.resource, fleet.now_ms
+    assert home in fleet._charger_nodes and first.mode == "idle"
+    window = pb.PlanStep(resource=home, enter_ms=now + 2_000, exit_ms=now + 6_000)
+    blocked = fleet.searches["blocked"]
+    assert first.id in fleet.set_human_windows("h1", [window])
+    assert (first.mode, first.plan_id, first.goal) == ("idle", "", home)
+    assert fleet.searches["blocked"] == blocked, "nothing searched"
+    assert fleet.robot_counts()["failed_robots"] == 0
+    (step,) = fleet.table.plans[first.id].steps
+    assert (step.resource, step.enter_ms) == (home, now)
+    assert step.exit_ms >= now + 6_000, "where a robot is, is a fact: held across the window"
+    out = fleet.flush()
+    assert not [p for p in out.plans if p.robot_id == first.id]
+    assert not [c for c in out.commands if c.robot_id == first.id], "it stands: no stop"
+    assert second.mode == "idle"
+
+
 def _through(fleet: FleetManager, robot: RobotView, place: str, after_ms: int) -> None:
     """Give ``robot`` a plan that holds ``place`` for half a second, ``after_ms`` from now."""
     start = fleet.now_ms + after_ms
