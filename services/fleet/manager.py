@@ -99,7 +99,9 @@ Choices where the notes leave room:
   were planned to stations up to 13 minutes ahead, waited for them in the aisles, and by
   480 s every robot held a delivery and the warehouse stood still.
   Idle robots at chargers keep a rolling reservation of their charger, and a robot held
-  for a worker keeps the place it was stopped on for as long as it is held.
+  for a worker keeps the place it was stopped on for as long as it is held. An idle robot
+  planned again on its charger (around a worker's windows, after a safety stop) stays
+  there without a search (see :meth:`FleetManager._stay_home`).
 * **Holds expire**: a robot interrupted for a worker is held until the human-aware planner
   releases it (:meth:`FleetManager.replan_robots`), which it does within a few seconds, once
   the worker is planned; each interruption renews the hold. One still held
