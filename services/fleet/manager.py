@@ -1271,13 +1271,12 @@ class FleetManager:
     def _stay_home(self, view: RobotView, cause: int, detail: str) -> bool:
         """A robot without a job, standing on its charger, is planned to stay there: it
         holds its place (a worker's windows do not bind it, see :meth:`_hold_place`) and is
-        idle.
-        No search: the search for a plan that stays found the charger "not free" whenever a
-        worker's windows (safety region included) covered it, and the robot was marked
-        failed, given no work until a retry found the worker gone; over half of the failed
-        searches of an 800-robot fleet short of CPU were such robots, on the chargers beside
-        the aisle a worker walks. Published as a replan (the decision is one), no plan sent:
-        the robot stands. True (it is planned)."""
+        idle. No search: the search for a plan that stays found the charger "not free"
+        whenever a worker's windows (safety region included) covered it, and the robot was
+        marked failed, given no work until a retry found the worker gone; over half of the
+        failed searches of an 800-robot fleet short of CPU were such robots, on the chargers
+        beside the aisle a worker walks. Published as a replan (the decision is one), no
+        plan sent: the robot stands. True (it is planned)."""
         self._out.plans = [p for p in self._out.plans if p.robot_id != view.id]
         plan = view.published
         if view.sim_plan_id and plan is not None and plan.steps[-1].resource != view.resource:

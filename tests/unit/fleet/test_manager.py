@@ -832,9 +832,9 @@ def _two_idle_robots(layout) -> tuple[FleetManager, RobotView, RobotView]:
 def test_an_idle_robot_on_its_charger_stays_there_around_a_workers_windows(layout):
     """A worker's windows cover the charger an idle robot stands on (its safety region
     reaches the chargers beside the aisle it walks): the robot stays home, idle, its place
-    held (a worker's windows do not bind where a robot is). Before, the search for a plan that stays
-    found the charger "not free", and the robot was marked failed, given no work until a
-    retry found the worker gone."""
+    held (a worker's windows do not bind where a robot is). Before, the search for a plan
+    that stays found the charger "not free", and the robot was marked failed, given no work
+    until a retry found the worker gone."""
     fleet, first, second = _two_idle_robots(layout)
     home, now = first.resource, fleet.now_ms
     assert home in fleet._charger_nodes and first.mode == "idle"
