@@ -20,7 +20,13 @@ each) late, as a slow real-time fleet's plans reach the robots, and reports the 
 simulator rejects because the robot had moved on, and the plans made in all; the fleet then
 runs with the real-time allowances (no cycle budget), ``--commit-ms`` (default
 ``RealTime.commit_ms``) the time ahead a robot's current plan is kept when it is planned
-again (0: planned from where it was seen, as before that allowance). ``collector``: the
+again (0: planned from where it was seen, as before that allowance). ``--cycle-steps N``
+has the fleet come to a cycle only every N world steps, and its plans reach the robots
+when it comes to the next one, as a fleet whose cycles take N ticks in real time (the
+real-time allowances, no budget): still the same plans on any machine; reported with the
+fleet's replans by cause (``replans_by_cause``: ``REPLAN_CAUSE_DELAY``, robots late on
+their plans) and the longest a cycle's plans started after its states (``plan_lead_max_ms``:
+see "A plan starts when it arrives" in :mod:`services.fleet.manager`). ``collector``: the
 garbage collector's time and longest pause per generation, with it tuned as the services
 run it (:mod:`services.common.heap`) or, ``--collector default``, with CPython's defaults.
 ``large_sets_at_end``: the frozensets of over ``LARGE_SET`` members the process holds at
@@ -47,6 +53,7 @@ import hashlib
 import sys
 import tempfile
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -77,6 +84,7 @@ class Options:
     baseline_robots: int = 50
     seed: int = 1
     plan_delay_steps: int = 0
+    cycle_steps: int = 1  # the fleet comes to a cycle every N world steps (a fleet running late)
     commit_ms: int = RealTime().commit_ms  # with a delay: how far ahead plans keep (0: none)
     layout: str = "large"  # "large" (MovingAI) or "default" (the short variant)
     collector: str = "tuned"  # "tuned" as the services run (services.common.heap), or "default"
@@ -128,9 +136,11 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     pauses = CollectorPauses()
     # With plans arriving late the fleet needs the plan acknowledgement allowance (without it
     # every stopped robot would be taken for one that lost its plan); no wall-clock budget.
-    real_time = (
-        RealTime(budget_s=None, commit_ms=options.commit_ms) if options.plan_delay_steps else None
-    )
+    late = options.plan_delay_steps or options.cycle_steps > 1
+    real_time = RealTime(budget_s=None, commit_ms=options.commit_ms) if late else None
+    if options.cycle_steps < 1:
+        raise SystemExit(f"--cycle-steps must be 1 or more, not {options.cycle_steps}")
+    replans: Counter[str] = Counter()
     digest = hashlib.sha256()
     events: list[pb.Event] = []
     in_flight: list[Any] = []
@@ -147,6 +157,15 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         fleet.observe(world.robot_states(), events)
         out = fleet.step(world.t_ms, real_time)
         spent = time.process_time() - started
+        for event in out.events:
+            if event.HasField("replan"):
+                replans[pb.ReplanCause.Name(event.replan.cause)] += 1
+        events = []
+        for _ in range(options.cycle_steps - 1):  # the world moves on while the fleet works
+            step = world.step()
+            events += step.events
+            for order in step.orders:
+                fleet.add_order(order)
         cpu += spent
         window_cpu += spent
         for status in out.statuses:
@@ -161,7 +180,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
                 digest.update(plan.SerializeToString(deterministic=True))
                 rejected += not world.apply_plan(plan)
         step = world.step()
-        events = step.events
+        events += step.events
         for order in step.orders:
             fleet.add_order(order)
         if world.t_ms >= window_end_ms:
@@ -191,7 +210,7 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         "workers": options.workers,
         "sim_s": options.duration,
         "plan_delay_steps": options.plan_delay_steps,
-        "commit_ms": options.commit_ms if options.plan_delay_steps else 0,
+        "commit_ms": options.commit_ms if late else 0,
         "fleet_cpu_s": round(cpu, 2),
         "cpu_per_sim_s": round(cpu / options.duration, 3),
         "cpu_per_sim_s_last_window": windows[-1]["cpu_per_sim_s"] if windows else None,
@@ -199,6 +218,9 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         "cpu_ms_per_plan": round(1000 * cpu / max(1, fleet.plans_made), 1),
         "plans_rejected": rejected,
         "plans_kept_ahead": fleet.plans_kept_ahead,
+        "cycle_steps": options.cycle_steps,
+        "replans_by_cause": dict(replans.most_common()),
+        "plan_lead_max_ms": getattr(fleet, "lead_max_ms", None),
         "orders_queued_at_end": len(fleet.queue),
         "collisions": int(world.counters.collisions),
         "collector": pauses.summary(),

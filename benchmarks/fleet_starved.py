@@ -26,7 +26,10 @@ about half of).
 fleet's robots by state (:meth:`FleetManager.robot_counts`: failed, interrupted, standing
 without a plan...), orders queued, plans the simulator rejected, the late robots taken first
 (``urgent_robots``) and the cycles cut short by the budget; at the end the robots that stood
-still for over ``stuck_s`` while holding a job, and the longest such stand. A seed's run is
+still for over ``stuck_s`` while holding a job, and the longest such stand, the fleet's
+replans by cause (``replans_by_cause``) and the longest a cycle's plans started after its
+states (``plan_lead_max_ms``: see "A plan starts when it arrives" in
+:mod:`services.fleet.manager`). A seed's run is
 not exactly repeatable (the budget is wall time), so compare commits by several seeds.
 
 Run: ``python -m benchmarks fleet_starved`` (800 robots, 900 s, shares 0.25 and 1.0: about
@@ -41,6 +44,7 @@ import json
 import math
 import tempfile
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -49,7 +53,7 @@ from benchmarks.common import calibrate, parse_dataclass_options, write_result_o
 from benchmarks.scale import build_layout, default_rate, scale_scenario
 from services.common.heap import tune_collector
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
-from services.fleet.manager import FleetManager, RealTime
+from services.fleet.manager import FleetManager, Outbox, RealTime
 from services.hap.planner import HapConfig, HumanAwarePlanner
 from services.sim.world import SimConfig, World
 
@@ -81,16 +85,24 @@ class _InProcessFleet:
 
     def __init__(self, fleet: FleetManager, world: World) -> None:
         self.fleet, self.world = fleet, world
+        self.replans: Counter[str] = Counter()  # the fleet's replans by cause, in all
 
     def request(self, request: pb.FleetRequest) -> pb.FleetReply:
         self.fleet.observe(self.world.robot_states(), [])
         reply = self.fleet.handle(request)
         out = self.fleet.flush()
+        self.count(out)
         for command in out.commands:
             self.world.apply_command(command)
         for plan in out.plans:
             self.world.apply_plan(plan)
         return reply
+
+    def count(self, out: Outbox) -> None:
+        """Count the replans among ``out``'s events."""
+        for event in out.events:
+            if event.HasField("replan"):
+                self.replans[pb.ReplanCause.Name(event.replan.cause)] += 1
 
 
 class _Stillness:
@@ -129,9 +141,10 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
     world = World(layout, scenario, SimConfig(human_plans="hap"))
     fleet = FleetManager(layout, graph=world.graph)
     fleet.sync_world(world.snapshot())
+    in_process = _InProcessFleet(fleet, world)
     hap = HumanAwarePlanner(
         layout,
-        _InProcessFleet(fleet, world),
+        in_process,
         HapConfig(mode="nhir", interrupt="local"),
         graph=world.graph,
     )
@@ -151,6 +164,7 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
         fleet.observe(states, events)
         out = fleet.step(world.t_ms, real_time)
         spent = time.perf_counter() - started
+        in_process.count(out)
         fleet_s += spent
         cycles += 1
         for status in out.statuses:
@@ -190,6 +204,9 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
         "longest_still_with_job_s": round(stillness.longest_s, 1),
         "searches": dict(fleet.searches),
         "deferred_robots": fleet.deferred_robots,
+        "replans_by_cause": dict(in_process.replans.most_common()),
+        # how long after a cycle's states its plans started, at most (see FleetManager._lead)
+        "plan_lead_max_ms": getattr(fleet, "lead_max_ms", None),
         "windows": windows,
     }
 

@@ -57,7 +57,9 @@ the robots without a plan (``failed_robots``), those held for a worker, interrup
 planned again), evading a worker, and busy without a plan (``fleet_robots``), and the fleet's
 searches for plans so far by
 outcome (``fleet_searches``: ``planned``, ``budget``: gave up, its budget spent, ``blocked``:
-none in the free windows), each with the wall time they took (``_ms``).
+none in the free windows), each with the wall time they took (``_ms``), and how long after
+a cycle's states its plans start (``fleet_lead_ms``: longer while the fleet runs late; the
+longest in the run is ``plan_lead_max_ms``).
 
 **Baseline in the same run**: the same stack and map at ``baseline_robots`` robots (default
 50) with the order rate scaled in proportion, same duration; and, in each run, the offered
@@ -637,6 +639,7 @@ def _measure(
         row["fleet_queued"] = fleet.get("queued_orders")
         row["busy_robots"] = fleet.get("busy_robots")
         row["failed_robots"] = fleet.get("failed_robots")
+        row["fleet_lead_ms"] = fleet.get("plan_lead_ms")
         row["fleet_robots"] = {
             k.removesuffix("_robots"): fleet.get(k)
             for k in ("held_robots", "interrupted_robots", "evading_robots", "planless_robots")
@@ -763,6 +766,7 @@ def _figures(
                 "short_cycles",
                 "deferred_robots",
                 "urgent_robots",
+                "plan_lead_max_ms",
                 "withdrawn_plans",
                 "plans_kept_ahead",
                 "held_robots",

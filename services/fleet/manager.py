@@ -78,6 +78,24 @@ Choices where the notes leave room:
     (a worker's block may have come since); if they are not, or the plan cannot be
     followed that far ahead, the robot is planned from where it is, as in lockstep. The
     robots the planner's repair may move are then those not under way by that time.
+  - *A plan starts when it arrives*: a plan starts ``lead_ms`` after the cycle's states,
+    which covers its way to the simulator while the fleet keeps up (a cycle a tick, 100 ms).
+    A fleet running late comes to the next cycle later, and that cycle's plans reach the
+    robots as late: in real time a plan starts after the longest of the last
+    ``LEAD_CYCLES`` gaps between cycles (in sim time) instead, if that is longer, up to
+    ``RealTime.max_lead_ms``, and a robot planned again keeps its current plan that far
+    ahead at least (``commit_ms`` raised to it). A robot standing on a node when it is
+    planned then waits for its plan's start instead of starting late on it (one on a lane
+    keeps ``lead_ms``: its plan from the lane is timed from rest, and it would reach the next
+    node early). Starting ``lead_ms`` after states that were 0.8 s old by the time its plan
+    came, it was late by the time it reached the next node, past ``delay_replan_ms``, and
+    was planned again, as late (8 robots, cycles 0.8 s apart: 12 delay replans and 2
+    deliveries in 90 s, now none and 4, in the test
+    ``test_a_fleet_running_late_starts_its_plans_when_they_arrive``). At 800 robots most delay replans of a late fleet have another cause
+    (``python -m benchmarks.fleet_cpu --cycle-steps 8``: 2,400 with the lead, 2,429
+    without). ``lead_ms`` and ``lead_max_ms`` (the longest so far) are in the health
+    beacon. Lockstep keeps ``lead_ms``: there, plans reach the simulator before its next
+    step (the same plans as before: ``fleet_cpu``'s digest).
   - *A plan's way to the robot*: a stopped robot that does not report the plan last sent
     to it is taken to have lost it (and is replanned, ``RESTART``) only ``plan_ack_ms``
     after it was sent. States published before the plan reached the simulator still
@@ -160,6 +178,7 @@ PRUNE_EVERY_MS = 15_000  # ... this often. An interval that ended cannot conflic
 # times as often, and pruning was a tenth of the fleet's CPU at 800 robots (same plans either
 # way: benchmarks/fleet_cpu.py's digest)
 PRUNE_SHARE = 0.2  # of a real-time cycle's budget, at most, for pruning (the rest: next cycles)
+LEAD_CYCLES = 10  # a real-time plan's lead covers the longest of this many gaps between cycles
 URGENT_SHARE = 0.75  # of a real-time cycle's time for robots, at most, for the late ones first
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
 _PHYSICAL = (Kind.PHYSICAL,)
@@ -220,7 +239,11 @@ class RealTime:
     """Sim time a robot may take to report the plan last sent to it."""
     commit_ms: int = 1_000
     """How far ahead a robot's current plan is kept when it is planned again: the time a
-    plan may take to reach it (see "Real time" in the module docs; 0: not kept)."""
+    plan may take to reach it (see "Real time" in the module docs; 0: not kept). Raised to
+    the cycle's lead when that is longer (see "A plan starts when it arrives")."""
+    max_lead_ms: int = 2_000
+    """The most a plan's start is put off for a fleet running late (see "A plan starts when
+    it arrives")."""
 
 
 @dataclass
@@ -319,7 +342,11 @@ class FleetManager:
         self.plans_kept_ahead = 0  # plans beginning with the robot's current plan (real time)
         self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ack_ms = 0  # this cycle's RealTime.plan_ack_ms (0 in lockstep)
-        self._commit_ms = 0  # this cycle's RealTime.commit_ms (0 in lockstep)
+        self._commit_ms = 0  # this cycle's RealTime.commit_ms, or its lead (0 in lockstep)
+        self.lead_ms = self.config.lead_ms  # this cycle's: how long after now a plan starts
+        self.lead_max_ms = self.lead_ms  # the longest so far
+        self._cycle_gaps: deque[int] = deque(maxlen=LEAD_CYCLES)  # sim ms between cycles
+        self._last_cycle_ms: int | None = None
         self._next_robot = 0  # where the next cycle starts (a budgeted cycle's round-robin)
         self.deferred_robots = 0  # robots a budgeted cycle did not reach, summed over cycles
         self.short_cycles = 0  # cycles cut short by their budget
@@ -730,7 +757,10 @@ class FleetManager:
         """
         self.now_ms = now_ms
         self._plan_ack_ms = real_time.plan_ack_ms if real_time is not None else 0
-        self._commit_ms = real_time.commit_ms if real_time is not None else 0
+        self.lead_ms = self._lead(now_ms, real_time)
+        self._commit_ms = 0
+        if real_time is not None and real_time.commit_ms > 0:
+            self._commit_ms = max(real_time.commit_ms, self.lead_ms)
         budget_s = real_time.budget_s if real_time is not None else None
         deadline = None if budget_s is None else time.perf_counter() + budget_s
         # In real time a prune takes at most a fifth of the cycle's budget; what is left is
@@ -782,6 +812,22 @@ class FleetManager:
         for view in self._robots():
             self._keep_reserved(view)
         return self.flush()
+
+    def _lead(self, now_ms: int, real_time: RealTime | None) -> int:
+        """How long after ``now_ms`` this cycle's plans start: ``lead_ms``, or in real time
+        the longest of the last ``LEAD_CYCLES`` gaps between cycles, up to ``max_lead_ms``
+        (see "A plan starts when it arrives")."""
+        last, self._last_cycle_ms = self._last_cycle_ms, now_ms
+        base = self.config.lead_ms
+        if real_time is None:
+            return base
+        if last is not None and now_ms > last:
+            self._cycle_gaps.append(now_ms - last)
+        elif last is not None and now_ms < last:
+            self._cycle_gaps.clear()  # the simulator started again
+        lead = min(max(base, *self._cycle_gaps, 0), max(base, real_time.max_lead_ms))
+        self.lead_max_ms = max(self.lead_max_ms, lead)
+        return lead
 
     def _retire_finished(self) -> None:
         """Finished jobs no robot holds any more leave the active set, keeping their last
@@ -1107,9 +1153,12 @@ class FleetManager:
     def _request(self, view: RobotView, job: Job | None) -> PlanRequest | None:
         """The plan request for the robot's current phase, from where it is now (or, in
         real time, from where its current plan puts it by the time a new plan reaches it)."""
-        start_ms = self.now_ms + self.config.lead_ms
+        start_ms = self.now_ms + self.lead_ms
         start, heading_to = view.resource, None
         if is_lane(start):
+            # Driving on: planned from the lane (timed from rest, a bound), it would reach
+            # the next node before that node's step began, by as much more as the lead.
+            start_ms = self.now_ms + self.config.lead_ms
             heading_to = self._heading_to(view)
             if heading_to is None:
                 return None

@@ -125,6 +125,8 @@ class FleetLoop:
             "short_cycles": manager.short_cycles,
             "deferred_robots": manager.deferred_robots,
             "urgent_robots": manager.urgent_robots,
+            "plan_lead_ms": manager.lead_ms,
+            "plan_lead_max_ms": manager.lead_max_ms,
             **{f"searches_{k}": n for k, n in manager.searches.items()},
             **{f"searches_{k}_ms": int(ms) for k, ms in manager.searches_ms.items()},
             **{f"table_{name}": n for name, n in manager.table.timelines.sizes().items()},

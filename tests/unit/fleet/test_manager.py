@@ -13,7 +13,14 @@ from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.common.resources import is_lane
 from services.fleet import manager as manager_module
 from services.fleet.jobs import Phase
-from services.fleet.manager import FleetConfig, FleetManager, Outbox, RealTime, RobotView
+from services.fleet.manager import (
+    LEAD_CYCLES,
+    FleetConfig,
+    FleetManager,
+    Outbox,
+    RealTime,
+    RobotView,
+)
 from services.fleet.planner import FreeOptimum, NoPlan, Plan, Step
 from services.sim.scenario import OrderSpec, Scenario, generate_scenario
 from services.sim.world import World
@@ -799,6 +806,72 @@ def test_robots_planned_again_while_they_drive_keep_their_plan_until_the_new_one
     kept = _human_replans_with_plans_delayed(layout, commit_ms=1000, delay_steps=delay_steps)
     assert kept.fleet.plans_kept_ahead > 20
     assert kept.rejected <= 1
+
+
+def _replans_with_a_slow_fleet(layout, real_time: RealTime, every_steps: int) -> Run:
+    """The fleet comes to a cycle every ``every_steps`` world steps (it runs late), and its
+    plans reach the simulator as late: when it comes to the next one."""
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R00{i + 1}") for i in range(4)]
+    run = Run(layout, few_robots(orders), real_time=real_time)
+    world, fleet = run.world, run.fleet
+    while world.t_ms < 90_000:
+        fleet.observe(world.robot_states(), run.events)
+        out = fleet.step(world.t_ms, real_time)
+        run.fleet_events += out.events
+        run.events = []
+        for _ in range(every_steps):
+            step = world.step()
+            run.events += step.events
+            for order in step.orders:
+                fleet.add_order(order)
+        for command in out.commands:
+            world.apply_command(command)
+        for plan in out.plans:
+            run.rejected += not world.apply_plan(plan)
+    assert world.counters.collisions == 0
+    return run
+
+
+def _delay_replans(run: Run) -> int:
+    return sum(
+        e.replan.cause == pb.REPLAN_CAUSE_DELAY for e in run.fleet_events if e.HasField("replan")
+    )
+
+
+def test_a_fleet_running_late_starts_its_plans_when_they_arrive(layout):
+    """Cycles 0.8 s apart, plans arriving as late: started ``lead_ms`` (0.1 s) after the
+    cycle's states, a standing robot set off 0.7 s late, past ``delay_replan_ms``, and was
+    planned again, as late; started after the gap between cycles, it is on time."""
+    fixed = _replans_with_a_slow_fleet(layout, RealTime(budget_s=None, max_lead_ms=0), 8)
+    assert fixed.fleet.lead_max_ms == fixed.fleet.config.lead_ms == 100
+    assert _delay_replans(fixed) >= 4
+    adaptive = _replans_with_a_slow_fleet(layout, RealTime(budget_s=None), 8)
+    assert adaptive.fleet.lead_ms == adaptive.fleet.lead_max_ms == 800
+    assert _delay_replans(adaptive) == 0
+    assert adaptive.world.counters.robot_deliveries >= fixed.world.counters.robot_deliveries
+
+
+def test_the_lead_follows_the_gaps_between_cycles_within_its_bound(layout):
+    """In real time the lead is the longest of the last gaps between cycles (not under
+    ``lead_ms``, not over ``max_lead_ms``); a simulator started again starts it afresh;
+    lockstep always has ``lead_ms``."""
+    fleet = FleetManager(layout)
+    real_time = RealTime(budget_s=None, max_lead_ms=1_500)
+    for now in (1_000, 1_100, 1_200):
+        fleet.step(now, real_time)
+    assert fleet.lead_ms == 100
+    fleet.step(1_700, real_time)
+    assert (fleet.lead_ms, fleet._commit_ms) == (500, 1_000)
+    fleet.step(4_700, real_time)
+    assert (fleet.lead_ms, fleet._commit_ms) == (1_500, 1_500), "bounded; commit raised"
+    for k in range(1, LEAD_CYCLES + 1):
+        fleet.step(4_700 + 100 * k, real_time)
+    assert fleet.lead_ms == 100, "the long gaps have left the window"
+    fleet.step(200, real_time)
+    fleet.step(300, real_time)
+    assert fleet.lead_ms == 100
+    fleet.step(900, None)
+    assert (fleet.lead_ms, fleet._commit_ms, fleet.lead_max_ms) == (100, 0, 1_500)
 
 
 def test_a_robot_standing_while_late_is_planned_from_where_it_stands(layout):
