@@ -96,6 +96,23 @@ def test_fleet_cpu_short_variant_decides_the_same_every_run(tmp_path: Path) -> N
     assert late["load"]["plans_digest"] != first["plans_digest"]
 
 
+def test_fleet_cpu_with_a_late_fleet_starts_plans_after_the_gap_between_cycles(
+    tmp_path: Path,
+) -> None:
+    """A fleet coming to a cycle every 8 world steps: its plans start 0.8 s after the
+    states, and the run still decides the same every time (no wall clock in it)."""
+    args = ("--layout", "default", "--robots", "8", "--duration", "90", "--baseline-robots", "0")
+    runs = [
+        _bench("fleet_cpu", tmp_path / f"{k}.json", *args, "--cycle-steps", "8", timeout=120)
+        for k in "ab"
+    ]
+    late, again = (run["load"] for run in runs)
+    assert late["cycle_steps"] == 8 and late["plan_lead_max_ms"] == 800
+    assert late["plans"] > 0 and late["replans_by_cause"]["REPLAN_CAUSE_NEW_JOB"] > 0
+    assert late["plans_digest"] == again["plans_digest"]
+    assert late["collisions"] == 0
+
+
 def test_fleet_starved_short_variant_lets_the_world_move_on_while_a_starved_fleet_plans(
     tmp_path: Path,
 ) -> None:
@@ -120,6 +137,8 @@ def test_fleet_starved_short_variant_lets_the_world_move_on_while_a_starved_flee
         assert run["done"] > 0 and run["collisions"] == 0
         assert run["windows"][-1]["sim_s"] >= 90
     assert starved["sim_steps_per_cycle"] > whole["sim_steps_per_cycle"] >= 1
+    assert starved["plan_lead_max_ms"] > whole["plan_lead_max_ms"] >= 100
+    assert starved["replans_by_cause"]["REPLAN_CAUSE_NEW_JOB"] > 0
     assert starved["fleet_cycles"] < whole["fleet_cycles"]
     assert data["summary"].startswith("8 robots, 120 s, seed 1: share 0.002:")
 
