@@ -91,11 +91,12 @@ Choices where the notes leave room:
     came, it was late by the time it reached the next node, past ``delay_replan_ms``, and
     was planned again, as late (8 robots, cycles 0.8 s apart: 12 delay replans and 2
     deliveries in 90 s, now none and 4, in the test
-    ``test_a_fleet_running_late_starts_its_plans_when_they_arrive``). At 800 robots most delay replans of a late fleet have another cause
-    (``python -m benchmarks.fleet_cpu --cycle-steps 8``: 2,400 with the lead, 2,429
-    without). ``lead_ms`` and ``lead_max_ms`` (the longest so far) are in the health
-    beacon. Lockstep keeps ``lead_ms``: there, plans reach the simulator before its next
-    step (the same plans as before: ``fleet_cpu``'s digest).
+    ``test_a_fleet_running_late_starts_its_plans_when_they_arrive``). At 800 robots most
+    delay replans of a late fleet have another cause (``python -m benchmarks.fleet_cpu
+    --cycle-steps 8``: 2,400 with the lead, 2,429 without). ``lead_ms`` and
+    ``lead_max_ms`` (the longest so far) are in the health beacon. Lockstep keeps
+    ``lead_ms``: there, plans reach the simulator before its next step (the same plans as
+    before: ``fleet_cpu``'s digest).
   - *A plan's way to the robot*: a stopped robot that does not report the plan last sent
     to it is taken to have lost it (and is replanned, ``RESTART``) only ``plan_ack_ms``
     after it was sent. States published before the plan reached the simulator still
