@@ -98,15 +98,18 @@ class CollectorPauses:
     def __init__(self) -> None:
         self._started = 0.0
         self.pauses: dict[int, list[float]] = {0: [], 1: [], 2: []}
+        self.collected: dict[int, int] = {0: 0, 1: 0, 2: 0}
 
     def __call__(self, phase: str, info: dict[str, int]) -> None:
         if phase == "start":
             self._started = time.perf_counter()
         else:
             self.pauses[info["generation"]].append(time.perf_counter() - self._started)
+            self.collected[info["generation"]] += info["collected"]
 
     def summary(self) -> dict[str, Any]:
-        """Collections, seconds and the longest pause (ms) per generation, and in all."""
+        """Collections, seconds, the longest pause (ms) and the objects collected (cyclic garbage
+        found) per generation, and in all."""
         every = [p for pauses in self.pauses.values() for p in pauses]
         return {
             "s": round(sum(every), 2),
@@ -116,6 +119,7 @@ class CollectorPauses:
                     "collections": len(p),
                     "s": round(sum(p), 2),
                     "max_pause_ms": round(1000 * max(p, default=0.0), 1),
+                    "collected": self.collected[g],
                 }
                 for g, p in self.pauses.items()
             },
@@ -220,6 +224,10 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         "plans_kept_ahead": fleet.plans_kept_ahead,
         "cycle_steps": options.cycle_steps,
         "replans_by_cause": dict(replans.most_common()),
+        # The fleet's searches by outcome (planned, gave up on budget, blocked), and their
+        # wall time: what its CPU went on, beside the plans it sent.
+        "searches": dict(fleet.searches),
+        "searches_s": {k: round(ms / 1000, 2) for k, ms in fleet.searches_ms.items()},
         "plan_lead_max_ms": getattr(fleet, "lead_max_ms", None),
         "orders_queued_at_end": len(fleet.queue),
         "collisions": int(world.counters.collisions),

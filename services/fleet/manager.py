@@ -34,10 +34,20 @@ Choices where the notes leave room:
   job (``NEW_JOB``); a robot more than ``delay_replan_ms`` late on its plan (``DELAY``, at
   most once per ``delay_replan_ms``; below the planner's 1 s margin, since a robot later than
   the margin runs into the next robot's reservation; a late robot evading a worker, slowed
-  down near them, is replanned to the same refuge, ``EVASION``); a plan the simulator
-  rejected or lost (``RESTART``); a failed robot's retry (``FAILED_RETRY``); robots moved
-  by the repair step of the planner when planning another one (``NEW_JOB`` with a detail
-  naming the robot it made room for).
+  down near them, is replanned to the same refuge, ``EVASION``: see "Late robots"); a plan
+  the simulator rejected or lost (``RESTART``); a failed robot's retry (``FAILED_RETRY``);
+  robots moved by the repair step of the planner when planning another one (``NEW_JOB``
+  with a detail naming the robot it made room for).
+* **Late robots**: a late robot driving on is planned from where it is; only if no plan is
+  found so does it stand firm (:meth:`FleetManager._stand_firm`: stopped, its place held,
+  the robots whose plans pass through or beside that place in the next ``park_ms``
+  planned again around it) and get planned from there. A robot standing while late, in a
+  safety stop or evading stands firm first, as before. Standing firm first every time,
+  each delay replan had cost the plans of every robot due through the late one's place in
+  the next minute: in lockstep (``python -m benchmarks.fleet_cpu --duration 900
+  --baseline-robots 0``, 800 robots) 4,681 plans, 1,177 delay replans, 135 retries of
+  failed robots and 547 orders done before, 4,275, 753, 53 and 562 after, with 5 % less
+  of the fleet's CPU (the two side by side on the two cores).
 * **Real time** (:class:`RealTime`, given to :meth:`FleetManager.step` by the service when
   the clock is not lockstep; lockstep runs have neither allowance: the simulator waits for
   the fleet, and results must not depend on the machine):
@@ -97,6 +107,20 @@ Choices where the notes leave room:
     ``lead_max_ms`` (the longest so far) are in the health beacon. Lockstep keeps
     ``lead_ms``: there, plans reach the simulator before its next step (the same plans as
     before: ``fleet_cpu``'s digest).
+  - *A late robot stops at the next node*: the simulator lets a robot more than its
+    ``late_stop_ms`` late on its plan go no further than the next node (its reservations
+    beyond were made for earlier times), and the fleet knows that bound
+    (``RealTime.late_stop_ms``). Such a robot driving along a lane is planned again from
+    that node: its plan keeps the lane, as late as the robot is, and then leaves the node
+    once the plan has reached it (the cycle's lead from now; ``PlanRequest.depart_ms``).
+    Kept as far ahead as a robot on time, its plan had it drive on past the node while the
+    plan was on its way; the robot, stopped there meanwhile, was late again when it came,
+    and most of a late fleet's delay replans were such robots, planned again and again. A
+    fleet coming to a cycle every 0.8 s (``python -m benchmarks.fleet_cpu --cycle-steps 8
+    --duration 900 --baseline-robots 0``) made 6,009 plans, 2,400 of them delay replans,
+    for 507 orders done; with this 5,194, 1,683 and 544 (and with "Late robots" too 4,831,
+    1,268 and 534), at the price of 21 plans the simulator rejected against 6 (robots
+    that drove on past the node after all: each is planned again, ``RESTART``).
   - *A plan's way to the robot*: a stopped robot that does not report the plan last sent
     to it is taken to have lost it (and is replanned, ``RESTART``) only ``plan_ack_ms``
     after it was sent. States published before the plan reached the simulator still
@@ -245,6 +269,9 @@ class RealTime:
     max_lead_ms: int = 2_000
     """The most a plan's start is put off for a fleet running late (see "A plan starts when
     it arrives")."""
+    late_stop_ms: int = 800
+    """The simulator's ``late_stop_ms``: a robot later than this on its plan goes no further
+    than the next node (see "A late robot stops at the next node"; 0: not known)."""
 
 
 @dataclass
@@ -344,6 +371,7 @@ class FleetManager:
         self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ack_ms = 0  # this cycle's RealTime.plan_ack_ms (0 in lockstep)
         self._commit_ms = 0  # this cycle's RealTime.commit_ms, or its lead (0 in lockstep)
+        self._late_stop_ms = 0  # this cycle's RealTime.late_stop_ms (0 in lockstep)
         self.lead_ms = self.config.lead_ms  # this cycle's: how long after now a plan starts
         self.lead_max_ms = self.lead_ms  # the longest so far
         self._cycle_gaps: deque[int] = deque(maxlen=LEAD_CYCLES)  # sim ms between cycles
@@ -762,6 +790,7 @@ class FleetManager:
         self._commit_ms = 0
         if real_time is not None and real_time.commit_ms > 0:
             self._commit_ms = max(real_time.commit_ms, self.lead_ms)
+        self._late_stop_ms = real_time.late_stop_ms if real_time is not None else 0
         budget_s = real_time.budget_s if real_time is not None else None
         deadline = None if budget_s is None else time.perf_counter() + budget_s
         # In real time a prune takes at most a fifth of the cycle's budget; what is left is
@@ -993,8 +1022,14 @@ class FleetManager:
         if self._abandoned(view, job) or self._stranded(view, job, arrived):
             return
         if self._late(view):
+            detail = f"{view.delay_ms} ms late"
+            # A robot driving on is planned from where it is, if it can be, and only
+            # otherwise stands firm (see "Late robots").
+            moving = view.motion == pb.MOTION_STATE_MOVING
+            if moving and self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail, quiet=True):
+                return
             self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
-            self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail=f"{view.delay_ms} ms late")
+            self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail=detail)
 
     def _abandoned(self, view: RobotView, job: Job | None) -> bool:
         """The watchdog: a robot with work (``busy``, or ``free`` going home) that has stood
@@ -1164,8 +1199,15 @@ class FleetManager:
             if heading_to is None:
                 return None
         prefix: tuple[Step, ...] = ()
+        depart_ms = 0
         committed = self._committed(view, heading_to)
-        if committed:
+        if committed and is_lane(committed[-1].resource):
+            # It stops at the node ahead (see "A late robot stops at the next node"), and
+            # waits there for this plan.
+            assert heading_to is not None
+            prefix, start, heading_to = committed, heading_to, None
+            start_ms, depart_ms = committed[-1].exit_ms, self.now_ms + self.lead_ms
+        elif committed:
             prefix = committed[:-2]
             lane, after = committed[-2], committed[-1]
             start, heading_to, start_ms = lane.resource, after.resource, lane.enter_ms
@@ -1203,6 +1245,7 @@ class FleetManager:
             loaded_forbidden=forbidden,
             max_expansions=view.expansions or self.config.plan_expansions,
             prefix=prefix,
+            depart_ms=depart_ms,
         )
 
     def _committed(self, view: RobotView, heading_to: str | None) -> tuple[Step, ...]:
@@ -1213,7 +1256,9 @@ class FleetManager:
         longer free.
 
         A robot late on its plan is taken to drive it as late as it is now: the steps kept
-        are delayed alike. A robot standing while late does not drive its plan (a worker, an
+        are delayed alike; later than ``late_stop_ms``, only as far as the node ahead, where
+        the simulator stops it (the steps end with its lane: see "A late robot stops at the
+        next node"). A robot standing while late does not drive its plan (a worker, an
         obstacle or its expired reservations hold it): it is planned from where it stands.
         The plan may be released already (to plan the robot around another one, or replaced
         by a plan queued this cycle and never published): the steps kept must then be free
@@ -1236,6 +1281,13 @@ class FleetManager:
             dataclasses.replace(s, enter_ms=s.enter_ms + late, exit_ms=s.exit_ms + late)
             for s in plan.steps[here:]
         ]
+        if 0 < self._late_stop_ms < late:
+            # The simulator stops it at the node ahead (on a node: where it is): kept as far
+            # as that node.
+            if heading_to is None:
+                return ()
+            lane_only = (steps[0],)
+            return lane_only if self.table.steps_free(view.id, lane_only) else ()
         horizon = self.now_ms + self._commit_ms
         lane = next(
             (
@@ -1252,8 +1304,12 @@ class FleetManager:
             return ()
         return kept
 
-    def _plan_current(self, view: RobotView, job: Job | None, cause: int, detail: str = "") -> bool:
-        """Plan the robot's current phase and queue the plan; False (robot failed) if none."""
+    def _plan_current(
+        self, view: RobotView, job: Job | None, cause: int, detail: str = "", quiet: bool = False
+    ) -> bool:
+        """Plan the robot's current phase and queue the plan; False (robot failed) if none.
+        ``quiet``: a robot no plan is found for is left as it was, its plan kept (False: the
+        caller does something else)."""
         if (
             job is not None
             and job.phase == Phase.FETCH
@@ -1292,11 +1348,17 @@ class FleetManager:
                 config = self.config
                 doubled = min(2 * request.max_expansions, config.max_plan_expansions)
                 view.expansions = max(doubled, config.plan_expansions)
-            self._failed(view, exc.reason, request.goal)
+            if not quiet:
+                self._failed(view, exc.reason, request.goal)
             return False
         except ReservationConflict as exc:  # its old reservation no longer fits either
             self._searched("blocked", started)
-            self._failed(view, str(exc), request.goal)
+            previous = before.get(view.id)
+            if quiet and previous is not None and view.id not in self.table.plans:
+                with contextlib.suppress(ReservationConflict):
+                    self.table.reserve(previous)
+            if not quiet:
+                self._failed(view, str(exc), request.goal)
             return False
         self._searched("planned", started)
         latency_us = int((time.perf_counter() - started) * 1e6)

@@ -184,8 +184,13 @@ class PlanRequest:
     ``prefix``: steps of the robot's current plan it is committed to before ``start`` (a
     moving robot, planned in real time, will have driven on by the time the plan reaches it):
     they are kept as they are, the plan's steps begin with them, and the search starts where
-    they end. The last prefix step is a node, an end of the lane ``start``, left at
-    ``start_ms``; the prefix must still be free of other owners and blocks.
+    they end. The last prefix step is either a node, an end of the lane ``start``, left at
+    ``start_ms``, or a lane into the node ``start`` (``heading_to`` None), left at
+    ``start_ms``: the robot stops there (see ``depart_ms``). The prefix must still be free of
+    other owners and blocks.
+    ``depart_ms``: the robot does not leave its start node before then (0: as soon as its
+    start action is done): a robot driving on to ``start`` while its plan is on its way waits
+    there for the plan instead of being late on it.
     """
 
     owner: str
@@ -205,6 +210,7 @@ class PlanRequest:
     max_expansions: int | None = None
     deadline_s: float | None = None
     prefix: tuple[Step, ...] = ()
+    depart_ms: int = 0
 
     def without_prefix(self, now_ms: int) -> PlanRequest:
         """The same request from where its prefix begins, at ``now_ms`` at the earliest (a
@@ -214,7 +220,9 @@ class PlanRequest:
         first = self.prefix[0]
         heading_to = None
         if is_lane(first.resource):
-            heading_to = self.prefix[1].resource if len(self.prefix) > 1 else self.heading_to
+            # (a lane alone leads to the start node when the plan begins there)
+            after = self.prefix[1].resource if len(self.prefix) > 1 else self.heading_to
+            heading_to = after or self.start
         return dataclasses.replace(
             self,
             start=first.resource,
@@ -1187,7 +1195,9 @@ def timed_route(
     whose route needed 9,200 expansions, given 8,000, spent 24,000 per attempt)."""
     best: Timed | None = None
     spent = 0
-    failure: NoPlan | None = None
+    # The reason, not the exception: a frame holding an exception caught in it is a
+    # reference cycle (through the traceback), and took its locals to the cyclic collector.
+    failure = ""
     for factor in (*route_speeds, None):
         try:
             route = ftw_astar(model, model.lane_times(factor), source, query)
@@ -1195,7 +1205,7 @@ def timed_route(
             timed = retime(model, source, route.nodes, route.lanes, query)
         except NoPlan as exc:
             spent += exc.expansions
-            failure = exc
+            failure = exc.reason
             if exc.reason.endswith("budget exhausted"):
                 break
             continue
@@ -1205,8 +1215,7 @@ def timed_route(
         if timed.arrival_ms <= route.arrival_ms + _RETIME_SLACK_MS:
             break
     if best is None:
-        assert failure is not None
-        raise NoPlan(query.owner, failure.reason, spent)
+        raise NoPlan(query.owner, failure, spent)
     return dataclasses.replace(best, expansions=spent)
 
 
@@ -1385,7 +1394,9 @@ class ReservationTable:
             start=request.start,
             goal=request.goal,
             start_ms=request.start_ms,
-            ready_ms=request.start_ms + self._action_time(request.start_action),
+            ready_ms=max(
+                request.start_ms + self._action_time(request.start_action), request.depart_ms
+            ),
             goal_dwell_ms=self._action_time(request.goal_action) + hold,
             heading_to=request.heading_to,
             avoid=frozenset(avoid),
@@ -1422,9 +1433,14 @@ class ReservationTable:
     def _check_prefix(self, request: PlanRequest) -> None:
         prefix, graph = request.prefix, self.graph
         last = prefix[-1]
-        if request.heading_to is None or is_lane(last.resource):
-            raise ValueError("a prefix ends on a node, and the plan goes on along a lane")
-        if request.heading_to == last.resource or last.resource not in graph.ends[request.start]:
+        if request.heading_to is None:
+            if not is_lane(last.resource) or request.start not in graph.ends.get(last.resource, ()):
+                raise ValueError(
+                    f"a prefix before the node {request.start!r} ends on a lane into it"
+                )
+        elif is_lane(last.resource):
+            raise ValueError("a prefix before a lane ends on a node, an end of that lane")
+        elif request.heading_to == last.resource or last.resource not in graph.ends[request.start]:
             raise ValueError(f"the prefix ends on {last.resource!r}, not at {request.start!r}")
         if last.exit_ms != request.start_ms:
             raise ValueError(f"the prefix leaves {last.resource!r} at {last.exit_ms}, not start_ms")
@@ -1621,7 +1637,13 @@ class ReservationTable:
             if previous is not None:
                 self._write(previous)
             assert failure is not None
-            raise failure
+            try:
+                raise failure
+            finally:
+                # Held by this frame, the exception (its traceback holds the frame) made a
+                # reference cycle, which kept every plan the caller's frame refers to alive
+                # until the cyclic collector came: 25,000 objects in 200 s at 800 robots.
+                del failure
         return plan
 
     def replan(

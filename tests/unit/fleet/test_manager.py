@@ -894,6 +894,38 @@ def test_a_robot_standing_while_late_is_planned_from_where_it_stands(layout):
     assert run.fleet._committed(driving, None) == ()
 
 
+def test_a_robot_driving_later_than_the_simulator_lets_it_is_planned_from_the_node_ahead(
+    layout,
+):
+    """Past ``late_stop_ms`` the simulator stops a robot at the node ahead: its plan keeps
+    only the lane it is on, and starts from that node, left once the plan has come. Kept as
+    if it drove on, it had stood at that node while the plan was on its way, and was late
+    again when it came."""
+    orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R0{i + 10}") for i in range(4)]
+    real_time = RealTime(budget_s=None, commit_ms=1000)
+    run = Run(layout, few_robots(orders), real_time=real_time)
+    fleet, driving = run.fleet, None
+    while driving is None and run.world.t_ms < 60_000:
+        run.until(run.world.t_ms + 100)
+        for view in fleet._robots():
+            on_lane = view.motion == pb.MOTION_STATE_MOVING and is_lane(view.resource)
+            if on_lane and len(fleet._committed(view, fleet._heading_to(view))) > 1:
+                driving = view
+                break
+    assert driving is not None, "a robot driving along a lane keeps steps of its plan"
+    driving.delay_ms = real_time.late_stop_ms + 100
+    ahead = fleet._heading_to(driving)
+    kept = fleet._committed(driving, ahead)
+    assert [s.resource for s in kept] == [driving.resource]
+    request = fleet._request(driving, fleet.jobs.get(driving.job))
+    assert request is not None
+    assert (request.start, request.heading_to, request.prefix) == (ahead, None, kept)
+    assert request.start_ms == kept[-1].exit_ms
+    assert request.depart_ms == fleet.now_ms + fleet.lead_ms
+    driving.delay_ms = 0
+    assert len(fleet._committed(driving, ahead)) > 1, "on time it is kept beyond the node"
+
+
 def _two_idle_robots(layout) -> tuple[FleetManager, RobotView, RobotView]:
     run = Run(layout, few_robots([], robots=2))
     run.until(2_000)

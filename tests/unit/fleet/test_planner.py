@@ -845,6 +845,32 @@ def test_kept_steps_that_are_no_longer_free_give_no_plan_and_bad_ones_an_error()
     assert (again.start, again.heading_to, again.start_ms, again.prefix) == ("a0", None, 0, ())
 
 
+def test_a_plan_can_keep_a_robot_s_lane_and_start_from_the_node_it_stops_at():
+    """A late robot the simulator will stop at the node ahead: the plan keeps its lane,
+    starts on that node when the robot reaches it, and leaves it no earlier than
+    ``depart_ms``, when the plan will have reached the robot."""
+    table = corridor_table()
+    first = table.plan_and_reserve("r1", "a0", "a8", 0, repair=False)
+    lane = next(i for i, s in enumerate(first.steps) if s.resource == "a2|a3")
+    prefix = first.steps[: lane + 1]
+    arrival = prefix[-1].exit_ms
+    request = PlanRequest("r1", "a3", "a6", arrival, prefix=prefix, depart_ms=arrival + 2_000)
+    plan = table.submit(request, repair=False)
+    assert plan.steps[: len(prefix)] == prefix
+    stop = plan.steps[len(prefix)]
+    assert (stop.resource, stop.enter_ms) == ("a3", arrival)
+    assert stop.exit_ms >= arrival + 2_000
+    assert shape_problems(plan.steps, table.graph, "a0", 0) == []
+    assert plan.steps[-1].resource == "a6"
+    with pytest.raises(ValueError, match="ends on a lane into it"):
+        table.plan(dataclasses.replace(request, start="a4"))
+    # Planned again from where the kept steps begin: a0, standing.
+    again = request.without_prefix(now_ms=0)
+    assert (again.start, again.heading_to, again.prefix) == ("a0", None, ())
+    on_lane = dataclasses.replace(request, prefix=prefix[lane:]).without_prefix(now_ms=0)
+    assert (on_lane.start, on_lane.heading_to) == ("a2|a3", "a3")
+
+
 def test_to_timed_plan_copies_steps_and_ids():
     table = corridor_table()
     plan = table.plan(PlanRequest("r1", "a0", "a2", 0, goal_action=pb.STEP_ACTION_LIFT))
