@@ -28,7 +28,10 @@ fleet's replans by cause (``replans_by_cause``: ``REPLAN_CAUSE_DELAY``, robots l
 their plans) and the longest a cycle's plans started after its states (``plan_lead_max_ms``:
 see "A plan starts when it arrives" in :mod:`services.fleet.manager`). ``collector``: the
 garbage collector's time and longest pause per generation, with it tuned as the services
-run it (:mod:`services.common.heap`) or, ``--collector default``, with CPython's defaults.
+run it (:mod:`services.common.heap`: frozen after start-up and again every ``REFREEZE_S`` of
+sim time), ``--collector frozen-once`` without the later freezes, or ``--collector
+default`` with CPython's defaults; ``collected``, per generation, the objects it found
+to free (cyclic garbage).
 ``large_sets_at_end``: the frozensets of over ``LARGE_SET`` members the process holds at
 the end (count and MB), beside ``loaded_plans_at_end``, the loaded robots' plans in the
 table: the rack-node sets (``python -m benchmarks.fleet_cpu --duration 400
@@ -60,7 +63,7 @@ from typing import Any
 
 from benchmarks.common import calibrate, parse_dataclass_options, write_result_or_out
 from benchmarks.scale import build_layout, default_rate, job_legs, scale_scenario
-from services.common.heap import tune_collector
+from services.common.heap import Refreezer, tune_collector
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet.jobs import Phase
 from services.fleet.manager import FleetManager, RealTime
@@ -87,7 +90,7 @@ class Options:
     cycle_steps: int = 1  # the fleet comes to a cycle every N world steps (a fleet running late)
     commit_ms: int = RealTime().commit_ms  # with a delay: how far ahead plans keep (0: none)
     layout: str = "large"  # "large" (MovingAI) or "default" (the short variant)
-    collector: str = "tuned"  # "tuned" as the services run (services.common.heap), or "default"
+    collector: str = "tuned"  # as the services run (services.common.heap), "frozen-once", "default"
     out: str = ""  # result file; default benchmarks/results/fleet_cpu.json
 
 
@@ -135,8 +138,9 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
     world = World(layout, scenario)
     fleet = FleetManager(layout, graph=world.graph)
     fleet.sync_world(world.snapshot())
-    if options.collector == "tuned":
+    if options.collector != "default":
         tune_collector()  # as the services do once they are built
+    refreezer = Refreezer() if options.collector == "tuned" else None
     pauses = CollectorPauses()
     # With plans arriving late the fleet needs the plan acknowledgement allowance (without it
     # every stopped robot would be taken for one that lost its plan); no wall-clock budget.
@@ -160,6 +164,8 @@ def run(robots: int, options: Options, workdir: Path) -> dict[str, Any]:
         started = time.process_time()
         fleet.observe(world.robot_states(), events)
         out = fleet.step(world.t_ms, real_time)
+        if refreezer is not None:  # in the fleet's loop, as the service does
+            refreezer.maybe(world.t_ms / 1000)
         spent = time.process_time() - started
         for event in out.events:
             if event.HasField("replan"):
@@ -255,8 +261,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     options = parse_dataclass_options(
         Options, "AISLE_FLEET_CPU_", "python -m benchmarks.fleet_cpu", __doc__, argv
     )
-    if options.collector not in ("tuned", "default"):
-        raise SystemExit(f"--collector must be tuned or default, not {options.collector!r}")
+    if options.collector not in ("tuned", "frozen-once", "default"):
+        raise SystemExit(
+            f"--collector must be tuned, frozen-once or default, not {options.collector!r}"
+        )
     calibration = calibrate()
     with tempfile.TemporaryDirectory(prefix="aisle-fleet-cpu-") as tmp:
         load = run(options.robots, options, Path(tmp) / "load")

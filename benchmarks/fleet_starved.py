@@ -51,7 +51,7 @@ from typing import Any
 
 from benchmarks.common import calibrate, parse_dataclass_options, write_result_or_out
 from benchmarks.scale import build_layout, default_rate, scale_scenario
-from services.common.heap import tune_collector
+from services.common.heap import Refreezer, tune_collector
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet.manager import FleetManager, Outbox, RealTime
 from services.hap.planner import HapConfig, HumanAwarePlanner
@@ -149,6 +149,7 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
         graph=world.graph,
     )
     tune_collector()
+    refreezer = Refreezer()  # as the fleet service runs it
     real_time = RealTime(budget_s=RealTime().budget_s * share)
     events: list[pb.Event] = []
     done: set[str] = set()
@@ -163,6 +164,7 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
         started = time.perf_counter()
         fleet.observe(states, events)
         out = fleet.step(world.t_ms, real_time)
+        refreezer.maybe(world.t_ms / 1000)
         spent = time.perf_counter() - started
         in_process.count(out)
         fleet_s += spent

@@ -23,7 +23,7 @@ from pydantic import Field
 
 from services.common.bus import BusInputs, QoS
 from services.common.clock import LockstepParticipant
-from services.common.heap import tune_collector
+from services.common.heap import Refreezer, tune_collector
 from services.common.keys import Keys
 from services.common.layout import load_layout
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
@@ -106,6 +106,7 @@ class FleetLoop:
         (fleet_rpc, self._request_types), (orders_rpc, _none) = inputs.serves
         self.requests = ctx.bus.serve_requests(fleet_rpc, on_request=self.participant.wake)
         self._waiting: deque[tuple[zenoh.Query, pb.FleetRequest]] = deque()
+        self.refreezer = Refreezer()  # what survives is frozen again now and then
         ctx.bus.serve(orders_rpc, lambda _params: self._open_orders)
         ctx.health_counters = self._health
 
@@ -127,6 +128,7 @@ class FleetLoop:
             "urgent_robots": manager.urgent_robots,
             "plan_lead_ms": manager.lead_ms,
             "plan_lead_max_ms": manager.lead_max_ms,
+            "collector_freezes": self.refreezer.freezes,
             **{f"searches_{k}": n for k, n in manager.searches.items()},
             **{f"searches_{k}_ms": int(ms) for k, ms in manager.searches_ms.items()},
             **{f"table_{name}": n for name, n in manager.table.timelines.sizes().items()},
@@ -182,6 +184,7 @@ class FleetLoop:
             manager.observe(states, events)
             started, plans = time.perf_counter(), manager.plans_made
             self._publish(manager.step(int(tick.sim_ms), None if tick.lockstep else real_time))
+            self.refreezer.maybe(manager.now_ms / 1000)
             if (took := time.perf_counter() - started) > SLOW_S:
                 ctx.log.warning(
                     "slow cycle",
