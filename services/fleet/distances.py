@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections import OrderedDict
-from collections.abc import Collection, Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping, Sequence
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -127,6 +127,12 @@ class FastMotionModel(MotionModel):
         self._tables: OrderedDict[str, DistanceTable] = OrderedDict()
         self.computed = 0
         """Tables computed so far (cache misses)."""
+
+    def distance_arrays(self, goal: str) -> tuple[Mapping[str, int], Sequence[float]]:
+        """The table of :meth:`distances` as ``(index, row)`` (see
+        :meth:`MotionModel.distance_arrays`): the graph's node index and the table's array."""
+        table = self.distances(goal)
+        return table._index, table._row
 
     def distances(self, goal: str) -> DistanceTable:
         """Graph distance in metres from every node that can reach ``goal`` (cached, LRU)."""

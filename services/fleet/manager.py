@@ -446,27 +446,31 @@ class FleetManager:
         """
         self.now_ms = max(self.now_ms, int(states.sim_ms))
         adopt = adopt or not self.robots
+        robots, known = self.robots, self.graph.lengths  # (every resource: ResourceGraph)
         for state in states.robots:
-            view = self.robots.get(state.id)
-            if state.node not in self.graph or (view is None and not adopt):
+            # Each field read builds a new Python object from the message: read once.
+            node, robot_id = state.node, state.id
+            view = robots.get(robot_id)
+            if node not in known or (view is None and not adopt):
                 self.ignored_states += 1
                 continue
             if view is None:
-                view = self.robots[state.id] = RobotView(state.id)
-            view.resource = state.node
+                view = robots[robot_id] = RobotView(robot_id)
+            view.resource = node
             view.heading_to = state.heading_to
             view.motion = int(state.motion)
             view.sim_plan_id = state.plan_id
             view.delay_ms = int(state.delay_ms)
-            if view.carried_rack and not state.carried_rack and not is_lane(state.node):
-                self.rack_at[state.node] = view.carried_rack
-                self.rack_node[view.carried_rack] = state.node
+            carried = state.carried_rack
+            if view.carried_rack and not carried and not is_lane(node):
+                self.rack_at[node] = view.carried_rack
+                self.rack_node[view.carried_rack] = node
                 self._rack_nodes = None
-            if state.carried_rack and not view.carried_rack:
-                self.rack_at.pop(self.rack_node.get(state.carried_rack, ""), None)
-                self.rack_node[state.carried_rack] = ""
+            if carried and not view.carried_rack:
+                self.rack_at.pop(self.rack_node.get(carried, ""), None)
+                self.rack_node[carried] = ""
                 self._rack_nodes = None
-            view.carried_rack = state.carried_rack
+            view.carried_rack = carried
         for event in events:
             kind = event.WhichOneof("kind")
             if kind == "rack_delivered":
@@ -1662,6 +1666,9 @@ class FleetManager:
                 self._park(view)
             return
         refresh_ms = self.config.hold_refresh_ms
+        left_ms = plan.steps[-1].exit_ms - self.now_ms
+        if left_ms >= refresh_ms:
+            return  # most robots, most cycles: nothing to check
         if view.goal in self._station_nodes:
             refresh_ms = min(refresh_ms, self.config.station_hold_ms // 2)
         # A held robot stands where it was stopped, off its goal, until the human-aware
@@ -1669,7 +1676,7 @@ class FleetManager:
         standing = view.resource == view.goal or (
             view.held and plan.steps[-1].resource == view.resource
         )
-        if plan.end_ms - self.now_ms < refresh_ms and standing:
+        if left_ms < refresh_ms and standing:
             try:
                 self.table.hold_until(view.id, self.now_ms + self.config.goal_hold_ms)
             except ReservationConflict:

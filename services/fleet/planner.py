@@ -437,6 +437,7 @@ class MotionModel:
             tuple[tuple[tuple[Transition, ...], ...], tuple[tuple[Transition, ...], ...]],
         ] = {}
         self._distances: dict[str, dict[str, float]] = {}
+        self._distance_arrays: dict[str, tuple[dict[str, int], list[float]]] = {}
 
     def _ms(self, seconds: float) -> int:
         q = self.quantum_ms
@@ -582,6 +583,18 @@ class MotionModel:
             found = self._distances[goal] = self._dijkstra(goal)
         return found
 
+    def distance_arrays(self, goal: str) -> tuple[Mapping[str, int], Sequence[float]]:
+        """:meth:`distances` as ``(index, row)``: ``row[index[node]]`` is the distance from
+        ``node`` (``inf``, or no index, if it cannot reach ``goal``). The searches read it
+        inline, two lookups and no call per neighbour: a call per neighbour was a twentieth
+        of the fleet manager's time at 800 robots."""
+        found = self._distance_arrays.get(goal)
+        if found is None:
+            dist = self.distances(goal)
+            index = {node: i for i, node in enumerate(dist)}
+            found = self._distance_arrays[goal] = (index, list(dist.values()))
+        return found
+
     def _dijkstra(self, goal: str) -> dict[str, float]:
         dist = {goal: 0.0}
         heap = [(0.0, goal)]
@@ -600,6 +613,8 @@ class MotionModel:
 
 # --------------------------------------------------------------------------- searches
 
+
+_INF = math.inf
 
 _FREE_WINDOWS: dict[str, Windows] = {}
 """Every resource's windows with no reservations (:data:`ALWAYS_FREE`), filled as searches
@@ -803,6 +818,7 @@ def ftw_astar(
     straight there. A state from which the goal cannot be reached in time is not queued.
     """
     dist = model.distances(query.goal)
+    d_index, d_row = model.distance_arrays(query.goal)
     rate = lane_times.ms_per_m
     slowed, windows = source.slowed, source.get
     adjacency = model.adjacency(lane_times)
@@ -861,8 +877,11 @@ def ftw_astar(
             raise NoPlan(owner, "time budget exhausted", expansions)
         moves = adjacency[node] if node else first_moves
         for nxt, lane, options, single in moves:  # type: ignore[union-attr]
-            d_next = dist.get(nxt)
-            if d_next is None or (
+            at = d_index.get(nxt)
+            if at is None:
+                continue
+            d_next = d_row[at]
+            if d_next == _INF or (
                 avoid
                 and ((nxt in avoid and nxt not in exempt) or (lane in avoid and lane not in exempt))
             ):
