@@ -47,7 +47,17 @@ Choices where the notes leave room:
   the next minute: in lockstep (``python -m benchmarks.fleet_cpu --duration 900
   --baseline-robots 0``, 800 robots) 4,681 plans, 1,177 delay replans, 135 retries of
   failed robots and 547 orders done before, 4,275, 753, 53 and 562 after, with 5 % less
-  of the fleet's CPU (the two side by side on the two cores).
+  of the fleet's CPU (the two side by side on the two cores). A robot standing firm to be
+  planned again at once holds its place only ``late_hold_ms`` (10 s), and only the robots
+  due there meanwhile are planned around it: by then it has left, or no plan was found
+  for it and it fails, its place held for the park as a failed robot's is. A robot held
+  for a worker holds its place for ``held_release_ms``, the longest a hold lasts unless
+  renewed (held longer, its place is extended as a goal's). Held for the park, each had
+  moved every robot due through its place in the next minute, their due times spread
+  evenly over it; at half a core (``python -m benchmarks.fleet_starved --share 0.5
+  --baseline-share 0 --duration 900``, the two side by side) 5,843 plans, 1,846 delay
+  replans, 456 orders done, 67 robots failed and 25 still for over 120 s before, 5,505,
+  1,511, 468, 45 and 8 after.
 * **Real time** (:class:`RealTime`, given to :meth:`FleetManager.step` by the service when
   the clock is not lockstep; lockstep runs have neither allowance: the simulator waits for
   the fleet, and results must not depend on the machine):
@@ -240,6 +250,7 @@ class FleetConfig:
     delay_replan_ms: int = 600  # under the planner's 1 s margin: later, others' plans are hit
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
+    late_hold_ms: int = 10_000  # ... of a late robot stopped to be planned again at once
     held_release_ms: int = 30_000  # a hold this old (since its last interruption) expires
     failing_warn_ms: int = 60_000  # a robot no plan was found for this long is logged, once
     planless_ms: int = 10_000  # a robot with work standing this long without a plan is planned
@@ -614,9 +625,11 @@ class FleetManager:
         # from where they would have passed it on.
         for robot_id in chosen:
             self.table.release(robot_id)
+        # Each stands firm for as long as a hold lasts (see "Late robots"); one held longer,
+        # interrupted again or kept held, has its place extended as a goal is.
         for robot_id in chosen:
             view = self.robots[robot_id]
-            self._stand_firm(view, pb.REPLAN_CAUSE_HUMAN_PLAN)
+            self._stand_firm(view, pb.REPLAN_CAUSE_HUMAN_PLAN, self.config.held_release_ms)
         return chosen
 
     def set_human_windows(self, human_id: str, windows: Iterable[pb.PlanStep]) -> list[str]:
@@ -979,7 +992,7 @@ class FleetManager:
             elif self._late(view):
                 # Slowed down near the worker it evades, its reservations no longer cover
                 # where it is: hold that, move the others, and evade again from there.
-                self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
+                self._stand_firm(view, pb.REPLAN_CAUSE_DELAY, self.config.late_hold_ms)
                 self._evade_again(view, job)
             return
         if view.replan_at_ms is not None and self.now_ms >= view.replan_at_ms:
@@ -1032,7 +1045,7 @@ class FleetManager:
             moving = view.motion == pb.MOTION_STATE_MOVING
             if moving and self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail, quiet=True):
                 return
-            self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
+            self._stand_firm(view, pb.REPLAN_CAUSE_DELAY, self.config.late_hold_ms)
             self._plan_current(view, job, pb.REPLAN_CAUSE_DELAY, detail=detail)
 
     def _abandoned(self, view: RobotView, job: Job | None) -> bool:
@@ -1509,7 +1522,7 @@ class FleetManager:
             return
         self._hold_place(view, view.resource)
 
-    def _hold_place(self, view: RobotView, resource: str) -> None:
+    def _hold_place(self, view: RobotView, resource: str, hold_ms: int | None = None) -> None:
         """Reserve ``resource`` for a robot that is physically there now. Humans' windows do
         not bind it (where a robot *is* is a fact; the human-aware planner moves it), and
         neither do other robots' plans: robots planned through the place are replanned
@@ -1522,8 +1535,9 @@ class FleetManager:
         not be reserved in a 900 s run at 800 robots). Held robots are not moved (the
         human-aware planner releases them); when one's plan (an evasion, or its hold) takes
         the place later on, the place is held until then. Either way the robot's previous
-        plan is given up; a place taken now holds nothing for it."""
-        start, end = self.now_ms, self.now_ms + self.config.park_ms
+        plan is given up; a place taken now holds nothing for it. ``hold_ms``: how long
+        (default ``park_ms``; see "Late robots")."""
+        start, end = self.now_ms, self.now_ms + (hold_ms or self.config.park_ms)
         margin = self.table.config.margin_ms
         humans = frozenset(o for o in self.table.timelines.owners() if o.startswith("human:"))
         plan = self._place_plan(view.id, resource, start, end, humans)
@@ -1616,13 +1630,15 @@ class FleetManager:
                 found.append(f"{interval.owner} {kind} from={interval.start}{where}")
         return sorted(set(found))[:6]
 
-    def _stand_firm(self, view: RobotView, cause: int) -> None:
-        """The robot stays where it physically is for now: stop it, reserve its resource,
-        and replan every robot whose reservations run through (or next to) it."""
+    def _stand_firm(self, view: RobotView, cause: int, hold_ms: int | None = None) -> None:
+        """The robot stays where it physically is for now: stop it, reserve its resource
+        for ``hold_ms`` (default ``park_ms``), and replan every robot whose reservations run
+        through (or next to) it meanwhile."""
         resource = view.resource
         if not resource:
             return
-        start, end = self.now_ms, self.now_ms + self.config.park_ms
+        hold_ms = hold_ms or self.config.park_ms
+        start, end = self.now_ms, self.now_ms + hold_ms
         victims = [
             owner
             for owner in self._owners_near(resource, start, end, exclude=view.id)
@@ -1630,7 +1646,7 @@ class FleetManager:
         ]
         for owner in victims:
             self.table.release(owner)
-        self._hold_place(view, resource)  # where it stands, whatever was planned there
+        self._hold_place(view, resource, hold_ms)  # where it stands, whatever was planned there
         self._queue_stop(view.id, pb.ROBOT_COMMAND_KIND_INTERRUPT, pb.ReplanCause.Name(cause))
         view.plan_id = ""
         for owner in victims:

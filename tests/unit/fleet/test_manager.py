@@ -965,6 +965,45 @@ def _through(fleet: FleetManager, robot: RobotView, place: str, after_ms: int) -
     fleet.table.reserve(fleet._place_plan(robot.id, place, start, start + 500, frozenset()))
 
 
+def test_a_late_robot_stands_firm_only_until_it_is_planned_again(layout):
+    """A robot standing firm to be planned again at once holds its place ``late_hold_ms``,
+    not ``park_ms``: only the robots due through the place meanwhile are planned around it.
+    Held for the park, every robot due there in the next minute was, though the late robot
+    leaves as soon as its new plan comes (their due times spread evenly over the minute)."""
+    fleet, first, second = _two_idle_robots(layout)
+    place, now, hold = first.resource, fleet.now_ms, fleet.config.late_hold_ms
+    assert hold < fleet.config.park_ms
+    fleet.table.release(first.id)  # (its plan, whatever it was, is given up)
+    _through(fleet, second, place, hold + 2_000)
+    later = fleet.table.plans[second.id]
+    fleet._stand_firm(first, pb.REPLAN_CAUSE_DELAY, hold)
+    assert fleet.table.plans[second.id] is later, "due after the hold: left as it was"
+    (step,) = fleet.table.plans[first.id].steps
+    assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + hold)
+    fleet.table.release(first.id)
+    _through(fleet, second, place, hold // 2)
+    sooner = fleet.table.plans[second.id]
+    fleet._stand_firm(first, pb.REPLAN_CAUSE_DELAY, hold)
+    assert fleet.table.plans.get(second.id) is not sooner, "due within it: planned around it"
+    assert fleet.table.timelines.is_free(place, now, now + hold, ignore={first.id})
+
+
+def test_a_late_robot_is_stood_firm_for_the_late_hold(layout, monkeypatch):
+    """The delay replan of a stopped late robot stands it firm for ``late_hold_ms``; a
+    robot held for a worker, for as long as a hold lasts (``held_release_ms``)."""
+    fleet, first, _second = _two_idle_robots(layout)
+    holds: list[tuple[int, int | None]] = []
+    monkeypatch.setattr(
+        fleet, "_stand_firm", lambda view, cause, hold_ms=None: holds.append((cause, hold_ms))
+    )
+    first.delay_ms, first.motion = 2 * fleet.config.delay_replan_ms, pb.MOTION_STATE_STOPPED
+    fleet._progress(first)
+    assert holds == [(pb.REPLAN_CAUSE_DELAY, fleet.config.late_hold_ms)]
+    holds.clear()
+    fleet.interrupt([first.id], False, "worker")
+    assert holds == [(pb.REPLAN_CAUSE_HUMAN_PLAN, fleet.config.held_release_ms)]
+
+
 def test_a_plan_through_a_place_in_its_holds_last_second_makes_room(layout, caplog):
     """The table checks a hold with its clearance margin: a plan through the place in that
     last second (here 0.2 s after the park ends) is moved too, not left to keep the robot
@@ -1056,13 +1095,13 @@ def test_robots_interrupted_together_hold_their_places_whatever_the_others_drove
     at 800 robots, each of the 86 places that could not be reserved was taken by robots
     marked held, standing elsewhere)."""
     fleet, first, second = _two_idle_robots(layout)
-    place, now, park = first.resource, fleet.now_ms, fleet.config.park_ms
+    place, now, hold = first.resource, fleet.now_ms, fleet.config.held_release_ms
     fleet.table.release(first.id)  # it was driving; its plan had passed here
     _through(fleet, second, place, 20_000)
     with caplog.at_level("WARNING", logger="aisle.fleet"):
         fleet.interrupt([first.id, second.id], False, "a worker")
     (step,) = fleet.table.plans[first.id].steps
-    assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + park)
+    assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + hold)
     (step,) = fleet.table.plans[second.id].steps
     assert (step.resource, step.enter_ms) == (second.resource, now)
     assert not [r for r in caplog.records if r.getMessage().startswith("cannot reserve")]
