@@ -586,8 +586,8 @@ class MotionModel:
     def distance_arrays(self, goal: str) -> tuple[Mapping[str, int], Sequence[float]]:
         """:meth:`distances` as ``(index, row)``: ``row[index[node]]`` is the distance from
         ``node`` (``inf``, or no index, if it cannot reach ``goal``). The searches read it
-        inline, two lookups and no call per neighbour: a call per neighbour was a twentieth
-        of the fleet manager's time at 800 robots."""
+        inline, two lookups and no call per neighbour: a call per neighbour was about 4 % of
+        the fleet manager's profile at 800 robots in real time."""
         found = self._distance_arrays.get(goal)
         if found is None:
             dist = self.distances(goal)
