@@ -11,14 +11,19 @@ commits can be compared on how the fleet copes.
 ``robots`` robots on their chargers, 10 workers, Poisson orders at
 :func:`benchmarks.scale.default_rate`, seed ``seed``) with a
 :class:`~services.sim.world.World`, a :class:`~services.fleet.manager.FleetManager` and a
-:class:`~services.hap.planner.HumanAwarePlanner` (``--mode nhir``, ``--interrupt local``,
-as the scale benchmark runs it, but without intention recognition) in one process. Each
+:class:`~services.hap.planner.HumanAwarePlanner` (``--interrupt local``, as the scale
+benchmark runs it; by default ``--mode nhir``, without intention recognition; ``--hap-mode
+phir`` or ``shir`` adds an :class:`~services.hir.service.IntentionService` fed every step,
+whose reports the planner reacts to, as the scale benchmark's stack does) in one process. Each
 fleet cycle gets a real-time budget of ``share`` times :attr:`RealTime.budget_s`; the wall
 time ``w`` it took stands for ``w / share`` of real time, so the world and the human-aware
 planner then advance that long (in 100 ms steps, at least one) before the cycle's plans and
 commands reach the robots, as a fleet given ``share`` of a core would see them. The human-aware
-planner's requests are answered at once (their time is not charged to the fleet), and the
-other services get all the CPU they need. **Baseline in the same run**: the same with
+planner's requests are answered at once; by default their time is not charged to the
+fleet (``--requests free``); ``--requests charged`` charges it as the fleet's service pays
+it, which answers them between its cycles in the same process: the world moves on a
+further ``w / share`` for each request's wall time ``w``, the next cycle that much later.
+The other services get all the CPU they need. **Baseline in the same run**: the same with
 ``baseline_share`` (default 1.0: the fleet on a whole core, which at 800 robots it uses
 about half of).
 
@@ -27,8 +32,9 @@ fleet's robots by state (:meth:`FleetManager.robot_counts`: failed, interrupted,
 without a plan...), orders queued, plans the simulator rejected, the late robots taken first
 (``urgent_robots``) and the cycles cut short by the budget; at the end the robots that stood
 still for over ``stuck_s`` while holding a job, and the longest such stand, the fleet's
-replans by cause (``replans_by_cause``) and the longest a cycle's plans started after its
-states (``plan_lead_max_ms``: see "A plan starts when it arrives" in
+replans by cause (``replans_by_cause``), the requests it answered by kind (``requests``,
+``requests_failed``, ``requests_s``: their wall time) and the longest a cycle's plans
+started after its states (``plan_lead_max_ms``: see "A plan starts when it arrives" in
 :mod:`services.fleet.manager`). A seed's run is
 not exactly repeatable (the budget is wall time), so compare commits by several seeds.
 
@@ -41,7 +47,6 @@ read ``AISLE_FLEET_STARVED_<OPTION>``. Writes ``benchmarks/results/fleet_starved
 from __future__ import annotations
 
 import json
-import math
 import tempfile
 import time
 from collections import Counter
@@ -55,6 +60,7 @@ from services.common.heap import Refreezer, tune_collector
 from services.common.pb.aisle.v1 import aisle_pb2 as pb
 from services.fleet.manager import FleetManager, Outbox, RealTime
 from services.hap.planner import HapConfig, HumanAwarePlanner
+from services.hir.service import IntentionService
 from services.sim.world import SimConfig, World
 
 NAME = "fleet_starved"
@@ -76,6 +82,8 @@ class Options:
     seed: int = 1
     stuck_s: float = 120.0  # a robot still this long while holding a job is stuck
     layout: str = "large"  # "large" (MovingAI) or "default" (the short variant)
+    hap_mode: str = "nhir"  # the human-aware planner's mode: "nhir", "shir" or "phir" (with HIR)
+    requests: str = "free"  # "free": its requests cost the fleet nothing; "charged": their time
     out: str = ""  # result file; default benchmarks/results/fleet_starved.json
 
 
@@ -86,11 +94,14 @@ class _InProcessFleet:
     def __init__(self, fleet: FleetManager, world: World) -> None:
         self.fleet, self.world = fleet, world
         self.replans: Counter[str] = Counter()  # the fleet's replans by cause, in all
+        self.spent_s = 0.0  # wall time the fleet took answering, in all
 
     def request(self, request: pb.FleetRequest) -> pb.FleetReply:
+        started = time.perf_counter()
         self.fleet.observe(self.world.robot_states(), [])
         reply = self.fleet.handle(request)
         out = self.fleet.flush()
+        self.spent_s += time.perf_counter() - started
         self.count(out)
         for command in out.commands:
             self.world.apply_command(command)
@@ -132,6 +143,10 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
     """The fleet on ``share`` of a core for ``options.duration`` sim seconds."""
     if not 0 < share <= 1:
         raise SystemExit(f"a share must be in (0, 1], not {share}")
+    if options.hap_mode not in ("nhir", "shir", "phir"):
+        raise SystemExit(f"--hap-mode must be nhir, shir or phir, not {options.hap_mode!r}")
+    if options.requests not in ("free", "charged"):
+        raise SystemExit(f"--requests must be free or charged, not {options.requests!r}")
     workdir.mkdir(parents=True, exist_ok=True)
     _path, layout = build_layout(options.layout, options.robots, workdir)
     rate = default_rate(options.robots, options.layout)
@@ -145,9 +160,11 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
     hap = HumanAwarePlanner(
         layout,
         in_process,
-        HapConfig(mode="nhir", interrupt="local"),
+        HapConfig(mode=options.hap_mode, interrupt="local"),  # type: ignore[arg-type]
         graph=world.graph,
     )
+    hir = IntentionService(layout, options.hap_mode) if options.hap_mode != "nhir" else None
+    charged = options.requests == "charged"
     tune_collector()
     refreezer = Refreezer()  # as the fleet service runs it
     real_time = RealTime(budget_s=RealTime().budget_s * share)
@@ -173,10 +190,24 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
             if status.status == pb.ORDER_STATUS_CODE_DONE:
                 done.add(status.order_id)
         events = []
-        for _ in range(max(1, math.ceil(spent / share / STEP_S - 1e-9))):
-            hap.observe(world.human_states(), world.robot_states())
+        # The world moves on for as long as the cycle took on the share (at least a step),
+        # and, with charged requests, as long as the requests answered meanwhile took.
+        owed_s = max(STEP_S, spent / share)
+        while owed_s > 1e-9:
+            owed_s -= STEP_S
+            answered_s = in_process.spent_s
+            humans, robots = world.human_states(), world.robot_states()
+            if hir is not None:
+                hir.robots(robots)
+                for report in hir.humans(humans):
+                    hap.on_hir(report)
+            hap.observe(humans, robots)
             for instruction in hap.step(world.t_ms).instructions:
                 world.apply_instruction(instruction)
+                if hir is not None:
+                    hir.follow(instruction)
+            if charged:
+                owed_s += (in_process.spent_s - answered_s) / share
             step = world.step()
             steps += 1
             events += step.events
@@ -202,6 +233,12 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
         "fleet_cycles": cycles,
         "sim_steps_per_cycle": round(steps / max(1, cycles), 2),
         "fleet_wall_s": round(fleet_s, 1),
+        "hap_mode": options.hap_mode,
+        "requests_charged": charged,
+        # the human-aware planner's requests by kind: how many, failed, wall time (s)
+        "requests": dict(fleet.requests),
+        "requests_failed": dict(fleet.requests_failed),
+        "requests_s": {k: round(ms / 1000, 2) for k, ms in fleet.requests_ms.items()},
         **final,
         "longest_still_with_job_s": round(stillness.longest_s, 1),
         "searches": dict(fleet.searches),

@@ -57,7 +57,10 @@ the robots without a plan (``failed_robots``), those held for a worker, interrup
 planned again), evading a worker, and busy without a plan (``fleet_robots``), and the fleet's
 searches for plans so far by
 outcome (``fleet_searches``: ``planned``, ``budget``: gave up, its budget spent, ``blocked``:
-none in the free windows), each with the wall time they took (``_ms``), and how long after
+none in the free windows), each with the wall time they took (``_ms``), the human-aware
+planner's requests the fleet answered so far by kind (``fleet_requests``: ``evade``,
+``interrupt``, ``replan``, ``human_windows``, ``clear_human``, each with those that failed,
+``_failed``, and their wall time, ``_ms``), and how long after
 a cycle's states its plans start (``fleet_lead_ms``: longer while the fleet runs late; the
 longest in the run is ``plan_lead_max_ms``).
 
@@ -647,6 +650,9 @@ def _measure(
         row["fleet_searches"] = {
             k.removeprefix("searches_"): v for k, v in fleet.items() if k.startswith("searches_")
         }
+        row["fleet_requests"] = {
+            k.removeprefix("requests_"): v for k, v in fleet.items() if k.startswith("requests_")
+        }
         row["fleet_table"] = {
             k.removeprefix("table_"): v for k, v in fleet.items() if k.startswith("table_")
         }
@@ -775,7 +781,11 @@ def _figures(
                 "evading_robots",
                 "safety_stopped_robots",
                 "planless_robots",
-                *(k for k in health.get("fleet", {}) if k.startswith(("table_", "searches_"))),
+                *(
+                    k
+                    for k in health.get("fleet", {})
+                    if k.startswith(("table_", "searches_", "requests_"))
+                ),
             )
         },
         "peak_memory_mb": peak,

@@ -377,6 +377,12 @@ class FleetManager:
         # failed searches are where a cycle's time goes.
         self.searches_ms = {"planned": 0.0, "budget": 0.0, "blocked": 0.0}
         self.searches = {"planned": 0, "budget": 0, "blocked": 0}
+        # The human-aware planner's requests, by kind: how many, how many failed, and the
+        # wall time they took (ms, summed). The fleet answers them between its cycles, in the
+        # same process: their time is taken from the cycles'.
+        self.requests: dict[str, int] = {}
+        self.requests_failed: dict[str, int] = {}
+        self.requests_ms: dict[str, float] = {}
         self.withdrawn_plans = 0  # queued plans whose reservations were gone (see flush)
         self.plans_kept_ahead = 0  # plans beginning with the robot's current plan (real time)
         self._holding = 0  # nesting of _hold_place replanning others
@@ -565,8 +571,20 @@ class FleetManager:
     # requests from the human-aware planner --------------------------------------------------
     def handle(self, request: pb.FleetRequest) -> pb.FleetReply:
         """Carry out one request of the human-aware planner; always returns a reply."""
-        reply = pb.FleetReply(request_id=request.request_id, ok=True, sim_ms=self.now_ms)
+        started = time.perf_counter()
         kind = request.WhichOneof("kind")
+        reply = self._handle(request, kind)
+        name = kind or "empty"
+        self.requests[name] = self.requests.get(name, 0) + 1
+        self.requests_ms[name] = (
+            self.requests_ms.get(name, 0.0) + (time.perf_counter() - started) * 1000
+        )
+        if not reply.ok:
+            self.requests_failed[name] = self.requests_failed.get(name, 0) + 1
+        return reply
+
+    def _handle(self, request: pb.FleetRequest, kind: str | None) -> pb.FleetReply:
+        reply = pb.FleetReply(request_id=request.request_id, ok=True, sim_ms=self.now_ms)
         try:
             if kind == "interrupt":
                 reply.robot_ids.extend(

@@ -131,6 +131,9 @@ class FleetLoop:
             "collector_freezes": self.refreezer.freezes,
             **{f"searches_{k}": n for k, n in manager.searches.items()},
             **{f"searches_{k}_ms": int(ms) for k, ms in manager.searches_ms.items()},
+            **{f"requests_{k}": n for k, n in manager.requests.items()},
+            **{f"requests_{k}_failed": n for k, n in manager.requests_failed.items()},
+            **{f"requests_{k}_ms": int(ms) for k, ms in manager.requests_ms.items()},
             **{f"table_{name}": n for name, n in manager.table.timelines.sizes().items()},
         }
 

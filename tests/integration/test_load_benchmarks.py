@@ -143,6 +143,28 @@ def test_fleet_starved_short_variant_lets_the_world_move_on_while_a_starved_flee
     assert data["summary"].startswith("8 robots, 120 s, seed 1: share 0.002:")
 
 
+def test_fleet_starved_with_intention_recognition_charges_the_requests_to_the_fleet(
+    tmp_path: Path,
+) -> None:
+    """With ``--hap-mode phir`` the human-aware planner reacts to an in-process HIR, and
+    with ``--requests charged`` the time the fleet takes answering its requests moves the
+    world on too: on 0.2 % of a core the world takes more steps per fleet cycle than when
+    the requests are free, and the requests are counted by kind."""
+    args = ("--layout", "default", "--robots", "8", "--workers", "2", "--duration", "120")
+    args += ("--hap-mode", "phir", "--share", "0.002", "--baseline-share", "0")
+    charged = _bench(
+        "fleet_starved", tmp_path / "c.json", *args, "--requests", "charged", timeout=300
+    )["load"]
+    free = _bench("fleet_starved", tmp_path / "f.json", *args, timeout=300)["load"]
+    assert (charged["hap_mode"], charged["requests_charged"]) == ("phir", True)
+    assert free["requests_charged"] is False
+    for run in (charged, free):
+        assert run["requests"]["human_windows"] > 0 and run["requests"]["interrupt"] > 0
+        assert set(run["requests_s"]) == set(run["requests"])
+        assert run["collisions"] == 0
+    assert charged["sim_steps_per_cycle"] > free["sim_steps_per_cycle"]
+
+
 @pytest.mark.slow
 def test_soak_an_hour_at_10x(tmp_path: Path) -> None:
     """An hour of sim time (six minutes): no collision, no stuck robot, memory flat."""

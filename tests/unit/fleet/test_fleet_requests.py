@@ -377,6 +377,26 @@ def test_unknown_things_get_an_explicit_failure():
     assert not fleet.handle(pb.FleetRequest(request_id="e")).ok
 
 
+def test_requests_are_counted_by_kind_with_their_failures_and_time():
+    _layout, world, fleet = setup({"r1": "a5"})
+    cycle(world, fleet, 1)
+    now = world.t_ms
+    everything = list(fleet.graph.lengths)
+    request(fleet, world, interrupt=pb.InterruptRobots(robot_ids=["r1"], reason="w1"))
+    request(fleet, world, replan=pb.ReplanRobots(robot_ids=["r1"]))
+    request(fleet, world, replan=pb.ReplanRobots(robot_ids=["nobody"]))
+    evade = pb.EvadeHuman(
+        human_id="w1", windows=windows(everything, now, now + 60000), robot_ids=["r1"]
+    )
+    request(fleet, world, evade=evade)
+    fleet.handle(pb.FleetRequest(request_id="e"))
+    assert fleet.requests == {"interrupt": 1, "replan": 2, "evade": 1, "empty": 1}
+    assert fleet.requests_failed == {"replan": 1, "evade": 1, "empty": 1}
+    assert set(fleet.requests_ms) == set(fleet.requests)
+    assert all(ms >= 0 for ms in fleet.requests_ms.values())
+    assert fleet.requests_ms["evade"] > 0
+
+
 def test_an_evasion_rolled_back_leaves_a_robot_evading_since_before_still_evading(
     monkeypatch,
 ):
