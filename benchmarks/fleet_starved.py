@@ -263,6 +263,8 @@ def _window(
         "stuck_robots": len(stillness.stuck(world.t_ms, stuck_s)),
         "urgent_robots": fleet.urgent_robots,
         "short_cycles": fleet.short_cycles,
+        "requests": sum(fleet.requests.values()),
+        "requests_s": round(sum(fleet.requests_ms.values()) / 1000, 1),
     }
 
 
