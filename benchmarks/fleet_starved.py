@@ -242,6 +242,7 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
         **final,
         "longest_still_with_job_s": round(stillness.longest_s, 1),
         "searches": dict(fleet.searches),
+        "searches_s": {k: round(ms / 1000, 2) for k, ms in fleet.searches_ms.items()},
         "deferred_robots": fleet.deferred_robots,
         "replans_by_cause": dict(in_process.replans.most_common()),
         # how long after a cycle's states its plans started, at most (see FleetManager._lead)
@@ -263,8 +264,8 @@ def _window(
         "stuck_robots": len(stillness.stuck(world.t_ms, stuck_s)),
         "urgent_robots": fleet.urgent_robots,
         "short_cycles": fleet.short_cycles,
-        "requests": sum(fleet.requests.values()),
-        "requests_s": round(sum(fleet.requests_ms.values()) / 1000, 1),
+        "requests_answered": sum(fleet.requests.values()),
+        "requests_wall_s": round(sum(fleet.requests_ms.values()) / 1000, 1),
     }
 
 
