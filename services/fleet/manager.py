@@ -51,8 +51,15 @@ Choices where the notes leave room:
   planned again at once holds its place only ``late_hold_ms`` (10 s), and only the robots
   due there meanwhile are planned around it: by then it has left, or no plan was found
   for it and it fails, its place held for the park as a failed robot's is. A robot held
-  for a worker holds its place for ``held_release_ms``, the longest a hold lasts unless
-  renewed (held longer, its place is extended as a goal's). Held for the park, each had
+  for a worker holds its place for ``held_hold_ms`` (12 s; held longer, its place is
+  extended as a goal's, from ``hold_refresh_ms`` before the end, for as long as it is
+  held): the human-aware planner releases it once the worker is planned, within its
+  ``stop_timeout_ms`` (3 s) and a request or two. Held for ``held_release_ms`` (30 s),
+  each interruption planned again every robot due through its held places in that half
+  minute: with intention recognition and the requests charged to the fleet
+  (``python -m benchmarks.fleet_starved --share 0.5 --baseline-share 0 --duration 900
+  --hap-mode phir --requests charged``, side by side), an interruption took the fleet
+  27 ms before (522 of them), 17 ms after (442). Held for the park, each had
   moved every robot due through its place in the next minute, their due times spread
   evenly over it; at half a core (``python -m benchmarks.fleet_starved --share 0.5
   --baseline-share 0 --duration 900``, the two side by side) 5,843 plans, 1,846 delay
@@ -252,6 +259,7 @@ class FleetConfig:
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
     late_hold_ms: int = 10_000  # ... of a late robot stopped to be planned again at once
     held_release_ms: int = 30_000  # a hold this old (since its last interruption) expires
+    held_hold_ms: int = 12_000  # the place of a robot interrupted for a worker (then extended)
     failing_warn_ms: int = 60_000  # a robot no plan was found for this long is logged, once
     planless_ms: int = 10_000  # a robot with work standing this long without a plan is planned
     plan_expansions: int = 8_000  # search budget per robot (states expanded, not seconds:
@@ -643,11 +651,11 @@ class FleetManager:
         # from where they would have passed it on.
         for robot_id in chosen:
             self.table.release(robot_id)
-        # Each stands firm for as long as a hold lasts (see "Late robots"); one held longer,
-        # interrupted again or kept held, has its place extended as a goal is.
+        # Each stands firm for ``held_hold_ms`` (see "Late robots"); one held longer has its
+        # place extended as a goal is, for as long as it is held.
         for robot_id in chosen:
             view = self.robots[robot_id]
-            self._stand_firm(view, pb.REPLAN_CAUSE_HUMAN_PLAN, self.config.held_release_ms)
+            self._stand_firm(view, pb.REPLAN_CAUSE_HUMAN_PLAN, self.config.held_hold_ms)
         return chosen
 
     def set_human_windows(self, human_id: str, windows: Iterable[pb.PlanStep]) -> list[str]:

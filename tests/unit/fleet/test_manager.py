@@ -990,7 +990,7 @@ def test_a_late_robot_stands_firm_only_until_it_is_planned_again(layout):
 
 def test_a_late_robot_is_stood_firm_for_the_late_hold(layout, monkeypatch):
     """The delay replan of a stopped late robot stands it firm for ``late_hold_ms``; a
-    robot held for a worker, for as long as a hold lasts (``held_release_ms``)."""
+    robot held for a worker, for ``held_hold_ms``."""
     fleet, first, _second = _two_idle_robots(layout)
     holds: list[tuple[int, int | None]] = []
     monkeypatch.setattr(
@@ -1001,7 +1001,7 @@ def test_a_late_robot_is_stood_firm_for_the_late_hold(layout, monkeypatch):
     assert holds == [(pb.REPLAN_CAUSE_DELAY, fleet.config.late_hold_ms)]
     holds.clear()
     fleet.interrupt([first.id], False, "worker")
-    assert holds == [(pb.REPLAN_CAUSE_HUMAN_PLAN, fleet.config.held_release_ms)]
+    assert holds == [(pb.REPLAN_CAUSE_HUMAN_PLAN, fleet.config.held_hold_ms)]
 
 
 def test_a_plan_through_a_place_in_its_holds_last_second_makes_room(layout, caplog):
@@ -1090,14 +1090,14 @@ def test_a_place_held_by_a_held_robot_is_not_taken_and_the_log_says_by_whom(layo
 
 def test_robots_interrupted_together_hold_their_places_whatever_the_others_drove(layout, caplog):
     """One request interrupts two robots; the second one's plan passes the first one's
-    place in 20 s. Marked held with the others before standing, it kept that plan while
+    place within the hold. Marked held with the others before standing, it kept that plan while
     the first one's place was held, which was then held only until then (in a 900 s run
     at 800 robots, each of the 86 places that could not be reserved was taken by robots
     marked held, standing elsewhere)."""
     fleet, first, second = _two_idle_robots(layout)
-    place, now, hold = first.resource, fleet.now_ms, fleet.config.held_release_ms
+    place, now, hold = first.resource, fleet.now_ms, fleet.config.held_hold_ms
     fleet.table.release(first.id)  # it was driving; its plan had passed here
-    _through(fleet, second, place, 20_000)
+    _through(fleet, second, place, hold - 2_000)
     with caplog.at_level("WARNING", logger="aisle.fleet"):
         fleet.interrupt([first.id, second.id], False, "a worker")
     (step,) = fleet.table.plans[first.id].steps
