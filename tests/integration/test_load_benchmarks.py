@@ -60,6 +60,11 @@ def test_scale_benchmark_short_variant(tmp_path: Path) -> None:
     assert "summary" in data and data["options"]["robots"] == 8
     _check_run(data["load"], 8)
     assert "baseline" not in data
+    # The fleet's health beacon in the series: its searches and the worker's requests.
+    series = data["load"]["series"]
+    assert any(row["fleet_searches"].get("planned", 0) > 0 for row in series)
+    requests = series[-1]["fleet_requests"]
+    assert requests.get("human_windows", 0) > 0 and "human_windows_ms" in requests
 
 
 def test_rest_burst_short_variant(tmp_path: Path) -> None:
