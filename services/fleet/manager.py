@@ -270,6 +270,7 @@ class FleetConfig:
     # once they have spent this in all (each search gets plan_expansions / 4, for up to four
     # route speeds, at up to _EVASION_CANDIDATES refuges: 96,000, and at 800 robots a robot
     # that found no refuge cost the fleet about a second)
+    refuge_blocked: int = 3  # ... or once this many found no route at all (see _evade_one)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
@@ -777,7 +778,13 @@ class FleetManager:
                 (n for n in self.layout.nodes if n not in excluded),
                 key=lambda n: (distances.get(n, float("inf")), n),
             )[:_EVASION_CANDIDATES]
-        spent = 0
+        # A search that finds no route at all (not one that gave up on its budget) mostly
+        # means the worker's windows close the robot in: the other refuges fail alike. At
+        # 800 robots (fleet_starved, half a core, with intention recognition, 600 s) 105 of
+        # the 165 robots without a refuge had every one of the 12 refuges fail so, and of
+        # the 384 that found one, a single robot found it after such a failure; those
+        # searches were 10.7 s of the 29 s the fleet spent on evasions.
+        spent = blocked = 0
         for goal in candidates:
             if spent >= self.config.refuge_expansions:
                 break
@@ -791,6 +798,10 @@ class FleetManager:
                 if exc.reason.startswith("start "):
                     break  # not free where it is: no refuge can help
                 spent += exc.expansions
+                if _failure_class(exc.reason) == "blocked":
+                    blocked += 1
+                    if blocked >= self.config.refuge_blocked:
+                        break
                 continue
             view.evading = True
             self._send(

@@ -336,14 +336,17 @@ def test_an_evasion_asked_for_its_first_failure_only_stops_there(monkeypatch):
 
 def test_a_robots_refuge_searches_stop_at_their_budget_or_when_it_cannot_leave(monkeypatch):
     """Refuges are tried nearest first until the searches have spent ``refuge_expansions``
-    in all; a start that is not free fails every refuge alike, so the first says it."""
+    in all, or ``refuge_blocked`` of them found no route at all (the worker's windows close
+    the robot in); a start that is not free fails every refuge alike, so the first says it."""
     _layout, world, fleet = setup({"r1": "a2"})
     cycle(world, fleet, 1)
-    budget = fleet.config.refuge_expansions
+    budget, blocked = fleet.config.refuge_expansions, fleet.config.refuge_blocked
     everything: list[str] = []  # the refuges in the order tried, when none stops the search
     for reason, each, expected in (
-        ("no route in the free time windows", 1, None),  # every refuge is tried
+        ("expansion budget exhausted", 1, None),  # every refuge is tried
         ("expansion budget exhausted", budget // 4, 4),  # four searches spend it all
+        ("no route in the free time windows", 1, blocked),
+        ("the route cannot be timed in the free windows", 1, blocked),
         ("start 'a2' is not free at 100", 0, 1),
     ):
         tried: list[str] = []
@@ -363,7 +366,7 @@ def test_a_robots_refuge_searches_stop_at_their_budget_or_when_it_cannot_leave(m
             everything = tried
         else:
             assert tried == everything[:expected], reason
-    assert len(everything) > 4
+    assert len(everything) > max(4, blocked)
 
 
 def test_unknown_things_get_an_explicit_failure():
