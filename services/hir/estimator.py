@@ -130,6 +130,7 @@ SHIR (baseline)
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -514,6 +515,19 @@ class RoadGraph:
         self._edge_id = {(int(min(a, b)), int(max(a, b))): k for k, (a, b) in enumerate(self.edges)}
         self._blocked = np.zeros(len(lengths), dtype=bool)
         self._neighbour, self._neighbour_edge = self._neighbour_table()
+        # Large graphs: per node, its (neighbour, edge) pairs as Python ints, in neighbour
+        # order, for the walk down a row (see _path_down).
+        padding = len(self.lengths)
+        self._adjacent: list[list[tuple[int, int]]] = (
+            [
+                [(o, e) for o, e in zip(others, edges, strict=True) if e != padding]
+                for others, edges in zip(
+                    self._neighbour.tolist(), self._neighbour_edge.tolist(), strict=True
+                )
+            ]
+            if self._lazy
+            else []
+        )
         self._segments = self._segment_geometry()
         self._kept_rows: dict[int, np.ndarray] = {}  # large graphs: source -> row of F
         self._sparse: csr_matrix | None = None  # large graphs: current weights, for Dijkstra
@@ -678,16 +692,18 @@ class RoadGraph:
         row = self._row(j)
         if not np.isfinite(row[i]):
             raise ValueError(f"no path from {a!r} to {b!r}")
-        lengths, blocked, padding = self.lengths, self._blocked, len(self.lengths)
-        nodes, here = [i], i
+        # Python ints and floats in the walk: numpy scalars, indexed and added one by one,
+        # had made a path cost 3.3 ms at 800 robots (a quarter of intention recognition's
+        # time); a blocked edge weighs inf, so it is never the strictly shortest way down.
+        weights, adjacent = self._weights(), self._adjacent
+        nodes, here, limit = [i], i, len(self.ids)
         while here != j:
-            best, best_d = -1, np.inf
-            for other, via in zip(self._neighbour[here], self._neighbour_edge[here], strict=True):
-                if via != padding and not blocked[via]:
-                    d = lengths[via] + row[other]
-                    if d < best_d:
-                        best, best_d = int(other), d
-            if best < 0 or len(nodes) > len(self.ids):
+            best, best_d = -1, math.inf
+            for other, via in adjacent[here]:
+                d = weights.item(via) + row.item(other)
+                if d < best_d:
+                    best, best_d = other, d
+            if best < 0 or len(nodes) > limit:
                 raise RuntimeError(f"no way down from {a!r} to {b!r}")
             nodes.append(best)
             here = best
@@ -763,10 +779,10 @@ class RoadGraph:
         """:meth:`walkable` and :meth:`travel_distances` of the same points in one pass."""
         points = np.asarray(points, dtype=float).reshape(-1, 2)
         edges, gaps = self.nearest_edges(points)
-        columns = self._columns(targets)
         first, second = self.edges[edges, 0], self.edges[edges, 1]
-        via_first = np.hypot(*(points - self.xy[first]).T)[:, None] + columns[first]
-        via_second = np.hypot(*(points - self.xy[second]).T)[:, None] + columns[second]
+        to_first, to_second = self._gather(targets, np.stack([first, second]))
+        via_first = np.hypot(*(points - self.xy[first]).T)[:, None] + to_first
+        via_second = np.hypot(*(points - self.xy[second]).T)[:, None] + to_second
         return gaps <= self.walkable_margin, np.minimum(via_first, via_second)
 
     def nearest_node(self, x: float, y: float) -> NodeId:
@@ -793,7 +809,21 @@ class RoadGraph:
         """Row ``source`` of ``F`` (read-only)."""
         if not self._lazy:
             return self._matrix[source]
-        return self._rows(np.array([source]))[0]
+        return self._kept([source])[0]
+
+    def _gather(self, targets: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+        """``F[nodes, t]`` for every target ``t``: shape ``nodes.shape + (len(targets),)``.
+
+        A large graph indexes each target's row as it is kept; stacking the rows into
+        :meth:`_columns` first copied the whole rows (38k nodes at 800 robots) for the few
+        nodes read off them, each update of each worker."""
+        if not self._lazy:
+            return self._columns(targets)[nodes]
+        targets = np.asarray(targets, dtype=np.intp).reshape(-1)
+        kept = self._kept(targets)
+        if not kept:
+            return np.empty((*np.shape(nodes), 0))
+        return np.stack([row[nodes] for row in kept], axis=-1)
 
     def _columns(self, targets: np.ndarray) -> np.ndarray:
         """``F[:, targets]``: ``(n, len(targets))``."""
@@ -803,6 +833,12 @@ class RoadGraph:
 
     def _rows(self, sources: np.ndarray) -> np.ndarray:
         """Large graphs: rows ``sources`` of ``F``, from the kept ones or computed now."""
+        rows = self._kept(sources)
+        return np.stack(rows) if rows else np.empty((0, len(self.ids)))
+
+    def _kept(self, sources: Sequence[int] | np.ndarray) -> list[np.ndarray]:
+        """Large graphs: rows ``sources`` of ``F`` (read-only, not copied), from the kept
+        ones or computed now; the most recently used are kept."""
         kept = self._kept_rows
         missing = sorted({int(s) for s in sources if int(s) not in kept})
         if missing:
@@ -816,7 +852,7 @@ class RoadGraph:
             rows.append(row)
         while len(kept) > max(LAZY_ROWS_KEPT, len(sources)):
             kept.pop(next(iter(kept)))
-        return np.stack(rows) if rows else np.empty((0, len(self.ids)))
+        return rows
 
     def _dijkstra(self, sources: np.ndarray) -> np.ndarray:
         if self._sparse is None:
@@ -1001,7 +1037,7 @@ class GridGraph(RoadGraph):
             nodes[~walkable] = self._node_tree.query(points[~walkable])[1]
         seen = self._seen[nodes]
         gaps = np.hypot(*(self.xy[seen] - points[:, None, :]).transpose(2, 0, 1))
-        return walkable, (gaps[..., None] + self._columns(targets)[seen]).min(axis=1)
+        return walkable, (gaps[..., None] + self._gather(targets, seen)).min(axis=1)
 
     def nearest_node(self, x: float, y: float) -> NodeId:
         """The node of the cell of ``(x, y)`` if free, else the nearest node."""
