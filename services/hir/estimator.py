@@ -693,8 +693,9 @@ class RoadGraph:
         if not np.isfinite(row[i]):
             raise ValueError(f"no path from {a!r} to {b!r}")
         # Python ints and floats in the walk: numpy scalars, indexed and added one by one,
-        # had made a path cost 3.3 ms at 800 robots (a quarter of intention recognition's
-        # time); a blocked edge weighs inf, so it is never the strictly shortest way down.
+        # had made a path on the large map cost 2.7 ms (0.78 ms now; a quarter of intention
+        # recognition's time at 800 robots); a blocked edge weighs inf, so it is never the
+        # strictly shortest way down.
         weights, adjacent = self._weights(), self._adjacent
         nodes, here, limit = [i], i, len(self.ids)
         while here != j:
