@@ -423,10 +423,13 @@ def _compile(descriptor: Descriptor, compiling: set[str]) -> _Check:
         lines += [f"    if len({_attribute(field)}) > MAX_STRING_CHARS:", "        return False"]
     for k, field in enumerate(plan.messages):
         namespace[f"nested{k}"] = _child(fields[field].message_type, compiling)
+        # HasField only when the check fails: an unset field reads as its default, and a
+        # failure there is no failure (the walk skips unset fields). Asked first, it made
+        # checking 800 robot states 10 % slower (3.17 against 2.89 ms a message).
         lines += [
-            f"    if message.HasField({field!r}):",
-            f"        if not nested{k}({_attribute(field)}, depth + 1):",
-            "            return False",
+            f"    if not nested{k}({_attribute(field)}, depth + 1)"
+            f" and message.HasField({field!r}):",
+            "        return False",
         ]
     for k, rule in enumerate(plan.repeated):
         namespace[f"rule{k}"] = rule
