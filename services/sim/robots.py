@@ -66,9 +66,25 @@ class ActivePlan:
     lanes: list[str] = field(init=False)
     """The lane leaving each path node (``lanes[k]`` joins ``node_ids[k]`` and ``[k + 1]``):
     :attr:`Robot.resource` is asked for many times a cycle."""
+    next_hold: list[int] = field(init=False)
+    """For each path node, the first hold point at or after it (``len(node_ids)``: none).
+    :meth:`Robot.advance` looks for the next hold every cycle; walking ``hold`` to it took
+    half its time on long plans."""
+    node_enter: list[int] = field(init=False)
+    """The enter time of each path node's step."""
+    lane_enter: list[int] = field(init=False)
+    """The enter time of the lane leaving each path node (one fewer than the nodes)."""
 
     def __post_init__(self) -> None:
         self.lanes = [lane_id(a, b) for a, b in itertools.pairwise(self.node_ids)]
+        following = len(self.node_ids)
+        self.next_hold = [following] * following
+        for j in range(following - 1, -1, -1):
+            if self.hold[j]:
+                following = j
+            self.next_hold[j] = following
+        self.node_enter = [self.steps[i].enter_ms for i in self.node_steps]
+        self.lane_enter = [self.steps[i + 1].enter_ms for i in self.node_steps[:-1]]
 
     def schedule(self, t_ms: float) -> float:
         """s*(t): the furthest arc position the plan allows at time ``t_ms``."""
@@ -328,7 +344,7 @@ class Robot:
         plan = self.plan
         if plan is None or self.halted or self.k + 1 >= len(plan.node_ids):
             return 0
-        return max(0, t_ms - plan.steps[plan.node_steps[self.k + 1]].enter_ms)
+        return max(0, t_ms - plan.node_enter[self.k + 1])
 
     def next_node(self) -> str | None:
         """The next node on the plan path, or None at the end of it."""
@@ -374,14 +390,14 @@ class Robot:
             self._place()
             self.motion = pb.MOTION_STATE_MOVING if self.speed > 0 else pb.MOTION_STATE_STOPPED
             return []
-        v_new = min(self.speed + accel * dt, vmax)
+        speed = self.speed
+        v_new = min(speed + accel * dt, vmax)
         # Stop at the next hold point (a planned stop, an action, the end of the path).
-        stop_cap = plan.node_s[-1]
-        for j in range(self.k + 1, len(plan.node_ids)):
-            if plan.hold[j]:
-                v_new = min(v_new, _stop_speed(plan.node_s[j] - self.s, decel, dt, self.speed))
-                stop_cap = plan.node_s[j]
-                break
+        node_s, count = plan.node_s, len(plan.node_ids)
+        stop_cap = node_s[-1]
+        if self.k + 1 < count and (j := plan.next_hold[self.k + 1]) < count:
+            v_new = min(v_new, _stop_speed(node_s[j] - self.s, decel, dt, self.speed))
+            stop_cap = node_s[j]
         if blocked is not None:
             before = plan.node_s[blocked - 1]
             stop_at = before if self.s <= before + _EPS else plan.node_s[blocked] - _EPS
@@ -392,23 +408,27 @@ class Robot:
         # the lane leaves). A resource entered during this cycle may be passed by no more than
         # the distance driven since its enter time.
         soft_caps: list[tuple[float, int]] = []
-        for j in range(self.k, len(plan.node_ids)):
-            to_node = plan.node_s[j] - self.s
+        node_enter, lane_enter = plan.node_enter, plan.lane_enter
+        for j in range(self.k, count):
+            to_node = node_s[j] - self.s
             if to_node > _LOOKAHEAD_M:
                 break
-            node_step = plan.node_steps[j]
-            bounds = []
-            if j > self.k:
-                bounds.append((plan.steps[node_step].enter_ms, -_EPS))
-            if j + 1 < len(plan.node_ids):  # the lane leaving node j
-                bounds.append((plan.steps[node_step + 1].enter_ms, _EPS / 2))
-            for enter, slack in bounds:
+            if j > self.k:  # the node j itself
+                enter = node_enter[j]
                 if enter > t1:
-                    tau = enter - t1
-                    v_new = min(v_new, _speed_limit(to_node + slack, tau, decel, dt, self.speed))
-                    stop_cap = min(stop_cap, plan.node_s[j] + slack)
+                    v_new = min(v_new, _speed_limit(to_node - _EPS, enter - t1, decel, dt, speed))
+                    stop_cap = min(stop_cap, node_s[j] - _EPS)
                 elif enter > now_ms:
-                    soft_caps.append((plan.node_s[j] + slack, t1 - enter))
+                    soft_caps.append((node_s[j] - _EPS, t1 - enter))
+            if j + 1 < count:  # the lane leaving node j
+                enter = lane_enter[j]
+                if enter > t1:
+                    v_new = min(
+                        v_new, _speed_limit(to_node + _HALF_EPS, enter - t1, decel, dt, speed)
+                    )
+                    stop_cap = min(stop_cap, node_s[j] + _HALF_EPS)
+                elif enter > now_ms:
+                    soft_caps.append((node_s[j] + _HALF_EPS, t1 - enter))
         v_new = max(0.0, v_new)
         s_new = self.s + (self.speed + v_new) * dt / 2.0
         if s_new >= stop_cap:  # the hard limit: brake harder than ``decel`` rather than be early
@@ -457,6 +477,7 @@ class Robot:
 
 
 _EPS = 1e-6  # metres: how far short of a boundary counts as not there yet
+_HALF_EPS = _EPS / 2
 _LOOKAHEAD_M = 3.0  # beyond braking distance at top speed (1.5² / (2 · 0.5) = 2.25 m)
 
 

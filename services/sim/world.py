@@ -108,8 +108,11 @@ class World:
             self.robots[spec.id] = Robot(id=spec.id, node=spec.node, x=node.x, y=node.y)
         self.rack_at: dict[str, str] = {rack.node: rack.id for rack in layout.racks.values()}
         self.rack_node: dict[str, str] = {rack.id: rack.node for rack in layout.racks.values()}
-        self._rack_moves = 0  # lifts and set-downs so far: the snapshot's racks are cached
-        self._racks: tuple[int, pb.WorldSnapshot] | None = None  # (moves, racks only)
+        # The snapshot's racks, kept between snapshots (see :meth:`snapshot`): built once, in
+        # rack id order, and each rack that moved since the last snapshot written again.
+        self._racks: pb.WorldSnapshot | None = None
+        self._rack_index: dict[str, int] = {}
+        self._racks_moved: set[str] = set()
         self.station_at = {st.node: st for st in layout.stations.values()}
         self.humans: dict[str, Human] = {}
         deviations: dict[str, list[Deviation]] = defaultdict(list)
@@ -531,19 +534,26 @@ class World:
         # A robot's step changes no other robot, so each one's resource before its own step
         # is the one it has now.
         befores = [r.resource for r in robots]
+        ends = self.graph.ends  # a lane's two nodes; a node is not in it
         for r, before in zip(robots, befores, strict=True):
-            for node in self._near_nodes(before):
+            for node in ends.get(before) or (before,):
                 occupied[node].add(r.id)
         touched: dict[str, set[str]] = {}
+        t_ms, picks, station_at = self.t_ms, self._picks, self.station_at
+        report_step = self.config.delay_report_ms
         for robot, before in zip(robots, befores, strict=True):
-            for node in self._near_nodes(before):
-                occupied[node].discard(robot.id)
+            rid = robot.id
+            for node in ends.get(before) or (before,):
+                occupied[node].discard(rid)
             reached: list[str] = []
             if robot.safety_stopped:
                 robot.speed = 0.0
                 robot.motion = pb.MOTION_STATE_SAFETY_STOP
                 self._update_delay(robot)
-            elif (step := robot.pending_action(self.t_ms)) is not None:
+            elif robot.plan is None:  # what ``advance`` does without a plan
+                robot.speed = 0.0
+                robot.motion = pb.MOTION_STATE_STOPPED
+            elif (step := robot.pending_action(t_ms)) is not None:
                 self._do_action(robot, step.action, dt)
             else:
                 vmax = (
@@ -552,7 +562,7 @@ class World:
                     else (limits.max_speed)
                 )
                 reached = robot.advance(
-                    self.t_ms,
+                    t_ms,
                     dt,
                     vmax,
                     limits.accel,
@@ -560,15 +570,19 @@ class World:
                     _nearest(self._blocked_ahead(robot, occupied), self._late_stop(robot)),
                 )
             after = robot.resource
-            self._at_station(robot, after, dt)
-            for node in self._near_nodes(after):
-                occupied[node].add(robot.id)
-            touched[robot.id] = {before, after, *reached}
-            self._report_delay(robot)
+            if robot.node in station_at:
+                self._at_station(robot, after, dt)
+            elif rid in picks:  # what ``_at_station`` does away from a station
+                del picks[rid]
+            for node in ends.get(after) or (after,):
+                occupied[node].add(rid)
+            touched[rid] = {before, after, *reached}
+            delay = robot.delay_ms
+            if delay >= robot.reported_delay_ms + report_step:
+                self._report_delay(robot)
+            elif delay == 0:  # the rest of ``_report_delay``
+                robot.reported_delay_ms = 0
         return touched
-
-    def _near_nodes(self, resource: str) -> tuple[str, ...]:
-        return self.graph.ends[resource] if is_lane(resource) else (resource,)
 
     def _blocked_ahead(self, robot: Robot, occupied: dict[str, set[str]]) -> int | None:
         """Index (on the plan path) of the first node ahead the robot must not drive into:
@@ -644,10 +658,11 @@ class World:
                 robot.carried_rack = rack
                 self.rack_node[rack] = ""
             else:
-                self.rack_at[node] = robot.carried_rack
-                self.rack_node[robot.carried_rack] = node
+                rack = robot.carried_rack
+                self.rack_at[node] = rack
+                self.rack_node[rack] = node
                 robot.carried_rack = ""
-            self._rack_moves += 1
+            self._racks_moved.add(rack)
         self._update_delay(robot)
 
     def _update_delay(self, robot: Robot) -> None:
@@ -705,9 +720,16 @@ class World:
                 by_resource[res].append(rid)
         pairs: dict[tuple[str, str], tuple[str, str]] = {}
         conflicts = self.graph.conflicts
+        in_use = by_resource.keys()
+        no_conflicts: frozenset[str] = frozenset()
         for rid, resources in touched.items():
             for res in resources:
-                for other_res in (res, *conflicts.get(res, ())):
+                # Nearly every robot is alone on its resources and nothing conflicting is in
+                # use: a set test in C skips the pair loop below, which finds nothing then.
+                near = conflicts.get(res, no_conflicts)
+                if len(by_resource[res]) == 1 and in_use.isdisjoint(near):
+                    continue
+                for other_res in (res, *near):
                     for other in by_resource.get(other_res, ()):
                         if other > rid and (rid, other) not in pairs:
                             pairs[(rid, other)] = (res, other_res)
@@ -812,9 +834,12 @@ class World:
     def snapshot(self) -> pb.WorldSnapshot:
         """The whole world now, for late joiners.
 
-        The racks are built again only after one moved: 16,000 of them took the simulator
-        40 ms, under its lock, each time the gateway polled on the large map."""
-        if self._racks is None or self._racks[0] != self._rack_moves:
+        The racks are kept between snapshots and only those that moved since the last one are
+        written again: building all 16,000 took the simulator 40 ms, under its lock, and on
+        the large map some rack moves between two of the gateway's polls (every 2 s), so a
+        cache of the whole list was rebuilt nearly every time (13 % of the simulator's busy
+        time at 800 robots)."""
+        if self._racks is None:
             carriers = {r.carried_rack: r.id for r in self.robots.values() if r.carried_rack}
             racks = [
                 pb.RackState(
@@ -822,7 +847,17 @@ class World:
                 )
                 for rack_id, node in sorted(self.rack_node.items())
             ]
-            self._racks = (self._rack_moves, pb.WorldSnapshot(racks=racks))
+            self._racks = pb.WorldSnapshot(racks=racks)
+            self._rack_index = {rack.id: i for i, rack in enumerate(racks)}
+            self._racks_moved.clear()
+        elif self._racks_moved:
+            carriers = {r.carried_rack: r.id for r in self.robots.values() if r.carried_rack}
+            entries = self._racks.racks
+            for rack_id in self._racks_moved:
+                entry, node = entries[self._rack_index[rack_id]], self.rack_node[rack_id]
+                entry.node = node
+                entry.carried_by = carriers.get(rack_id, "") if not node else ""
+            self._racks_moved.clear()
         assignments = [
             pb.HumanAssignment(
                 id=h.assignment.id,
@@ -843,5 +878,7 @@ class World:
             tick=self.tick,
             layout_name=self.layout.name,
         )
-        snapshot.racks.MergeFrom(self._racks[1].racks)
+        # Merging the racks-only message whole is done in C; merging its repeated field, rack
+        # by rack, took ten times as long (20 against 2 ms for 16,000).
+        snapshot.MergeFrom(self._racks)
         return snapshot

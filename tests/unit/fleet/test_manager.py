@@ -693,8 +693,9 @@ def test_without_a_budget_every_robot_is_moved_on_each_cycle(layout):
 
 
 def test_the_world_snapshot_racks_follow_lifts_and_set_downs(layout):
-    """The simulator caches the snapshot's racks between rack moves: at every moment they
-    must be what the world holds (on a node, or carried by a robot)."""
+    """The simulator keeps the snapshot's racks between snapshots and writes again those that
+    moved since: at every moment they must be what the world holds (on a node, or carried by
+    a robot)."""
     orders = [OrderSpec(at_s=0.5 + i, id=f"o{i}", rack=f"R00{i + 1}") for i in range(3)]
     run = Run(layout, few_robots(orders))
     seen_carried = 0

@@ -312,3 +312,29 @@ def test_a_lane_driven_there_and_back_is_matched_by_the_way_the_robot_drives_it(
     assert robot.plan_id == "again" and robot.heading_to == "a3"
     run_until(world, arrive + 4000)
     assert robot.node == "a3"
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.integers(0, 2500), min_size=1, max_size=8))
+def test_a_plans_hold_points_and_enter_times_are_indexed_as_its_steps_say(waits):
+    """``ActivePlan``'s lookups (the next hold point, the node and lane enter times), which
+    ``Robot.advance`` reads every cycle, agree with its steps and holds."""
+    layout = corridor()
+    world = World(layout, scenario())
+    plan = pb.TimedPlan(plan_id="p", robot_id="r1")
+    t = 0
+    for i, wait in enumerate(waits):  # node a<i>, held ``wait`` ms, then the lane to a<i+1>
+        plan.steps.add(resource=f"a{i}", enter_ms=t, exit_ms=t + wait)
+        t += wait
+        plan.steps.add(resource=f"a{i}|a{i + 1}", enter_ms=t, exit_ms=t + 2000)
+        t += 2000
+    plan.steps.add(resource=f"a{len(waits)}", enter_ms=t, exit_ms=t)
+    assert world.apply_plan(plan)
+    active = world.robots["r1"].plan
+    count = len(active.node_ids)
+    for j in range(count):
+        after = [i for i in range(j, count) if active.hold[i]]
+        assert active.next_hold[j] == (after[0] if after else count)
+        assert active.node_enter[j] == active.steps[active.node_steps[j]].enter_ms
+    assert active.lane_enter == [active.steps[i + 1].enter_ms for i in active.node_steps[:-1]]
+    assert active.next_hold[-1] == count - 1  # the end of the path is always a hold point
