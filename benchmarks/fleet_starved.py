@@ -239,6 +239,7 @@ def run(share: float, options: Options, workdir: Path) -> dict[str, Any]:
         "requests": dict(fleet.requests),
         "requests_failed": dict(fleet.requests_failed),
         "requests_s": {k: round(ms / 1000, 2) for k, ms in fleet.requests_ms.items()},
+        "resumed_plans": getattr(fleet, "resumed_plans", None),
         **final,
         "longest_still_with_job_s": round(stillness.longest_s, 1),
         "searches": dict(fleet.searches),

@@ -775,6 +775,7 @@ def _figures(
                 "plan_lead_max_ms",
                 "withdrawn_plans",
                 "plans_kept_ahead",
+                "resumed_plans",
                 "held_robots",
                 "failed_robots",
                 "interrupted_robots",

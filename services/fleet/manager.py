@@ -64,7 +64,24 @@ Choices where the notes leave room:
   evenly over it; at half a core (``python -m benchmarks.fleet_starved --share 0.5
   --baseline-share 0 --duration 900``, the two side by side) 5,843 plans, 1,846 delay
   replans, 456 orders done, 67 robots failed and 25 still for over 120 s before, 5,505,
-  1,511, 468, 45 and 8 after.
+  1,511, 468, 45 and 8 after. A robot no plan was found for holds its place for
+  ``failed_hold_ms`` (12 s, past its retry after ``retry_ms``), renewed by each retry that
+  fails and extended as a goal's while it stands failed: held for the park, each failure
+  had every robot due through its place in the next minute planned again (in the
+  real-time 1800 s run at 800 robots, 14 % of the fleet's profile samples from 700 s on),
+  though the robot mostly left at a retry long before.
+* **Released onto the plan it waited on**: a robot interrupted for a worker while it
+  waited on a node, on the plan it reports, is released (:meth:`replan_robots`, or its hold
+  expiring) onto the rest of that plan from where it stands, if it stands there still,
+  its wait there is not over by the time the plan arrives, and every step left is still
+  free, the worker's windows included; only otherwise is it planned again (its plan was
+  made before the worker's windows, and a robot due through its place meanwhile is planned
+  around it: the table holds). No search: in the 1800 s real-time run at 800 robots the
+  releases, every released robot planned again, were 18 % of the fleet's profile samples
+  from 700 s on, single requests for 20 to 46 robots taking 1 to 6.6 s, all other
+  robots waiting meanwhile. Counted as ``resumed_plans``; their plans are sent as
+  ``HUMAN_PLAN`` replans with the detail "released onto the plan it waited on", and are not
+  searches, so not in the plan latencies.
 * **Real time** (:class:`RealTime`, given to :meth:`FleetManager.step` by the service when
   the clock is not lockstep; lockstep runs have neither allowance: the simulator waits for
   the fleet, and results must not depend on the machine):
@@ -224,6 +241,8 @@ LEAD_CYCLES = 10  # a real-time plan's lead covers the longest of this many gaps
 URGENT_SHARE = 0.75  # of a real-time cycle's time for robots, at most, for the late ones first
 _EVASION_CANDIDATES = 12  # nodes tried per robot in the evasive manoeuvre, nearest first
 _PHYSICAL = (Kind.PHYSICAL,)
+_STANDING = (pb.MOTION_STATE_STOPPED, pb.MOTION_STATE_WAITING)
+_WAITS = (pb.STEP_ACTION_MOVE, pb.STEP_ACTION_HOLD)  # steps a robot may wait on, no action
 
 
 def _failure_class(reason: str) -> str:
@@ -258,6 +277,7 @@ class FleetConfig:
     retry_ms: int = 3_000
     park_ms: int = 60_000  # rolling reservation of a robot standing without a plan
     late_hold_ms: int = 10_000  # ... of a late robot stopped to be planned again at once
+    failed_hold_ms: int = 12_000  # ... of a failed robot (then extended while it stays failed)
     held_release_ms: int = 30_000  # a hold this old (since its last interruption) expires
     held_hold_ms: int = 12_000  # the place of a robot interrupted for a worker (then extended)
     failing_warn_ms: int = 60_000  # a robot no plan was found for this long is logged, once
@@ -328,6 +348,7 @@ class RobotView:
     published: Plan | None = None  # the plan last published for it (None after a stop) ...
     published_id: str = ""  # ... its id ...
     published_ms: int = 0  # ... and the sim time of the cycle that published it
+    resumable: Plan | None = None  # held while waiting on a node: the plan it waited on
 
 
 @dataclass
@@ -394,6 +415,7 @@ class FleetManager:
         self.requests_ms: dict[str, float] = {}
         self.withdrawn_plans = 0  # queued plans whose reservations were gone (see flush)
         self.plans_kept_ahead = 0  # plans beginning with the robot's current plan (real time)
+        self.resumed_plans = 0  # held robots released onto the plan they waited on
         self._holding = 0  # nesting of _hold_place replanning others
         self._plan_ack_ms = 0  # this cycle's RealTime.plan_ack_ms (0 in lockstep)
         self._commit_ms = 0  # this cycle's RealTime.commit_ms, or its lead (0 in lockstep)
@@ -645,6 +667,8 @@ class FleetManager:
         )
         for robot_id in chosen:
             view = self.robots[robot_id]
+            if not view.held:
+                view.resumable = self._waiting_on(view)
             # Each interruption renews the hold (see "Holds expire").
             view.held, view.held_since_ms, view.held_for = True, self.now_ms, reason
         # All of them stop: none of their plans will be driven. Released one by one as each
@@ -689,12 +713,86 @@ class FleetManager:
         planned, failed = [], []
         for robot_id in chosen:
             view = self.robots[robot_id]
-            view.held = False
-            if self._plan_current(view, self.jobs.get(view.job), cause):
+            if self._release(view, cause):
                 planned.append(robot_id)
             else:
                 failed.append(robot_id)
         return planned, failed
+
+    def _release(self, view: RobotView, cause: int, detail: str = "") -> bool:
+        """A held robot is released: onto the plan it waited on when it was interrupted,
+        if that still fits (see "Released onto the plan it waited on"), else planned."""
+        view.held = False
+        job = self.jobs.get(view.job)
+        if self._resume(view, job, cause):
+            return True
+        return self._plan_current(view, job, cause, detail)
+
+    def _waiting_on(self, view: RobotView) -> Plan | None:
+        """The plan a robot is waiting on, on a node, before it drives on (None if it is
+        not): the one it reports, reserved as sent."""
+        plan = view.reserved
+        if (
+            plan is None
+            or view.motion != pb.MOTION_STATE_WAITING
+            or not view.plan_id
+            or view.sim_plan_id != view.plan_id
+            or self.table.plans.get(view.id) is not plan
+            or is_lane(view.resource)
+        ):
+            return None
+        return plan
+
+    def _resume(self, view: RobotView, job: Job | None, cause: int) -> bool:
+        """Send a released robot the rest of the plan it waited on when it was interrupted,
+        from where it stands, if it still waits there by then and the rest is still free
+        (the worker's windows included); True if sent."""
+        plan, view.resumable = view.resumable, None
+        if (
+            plan is None
+            or view.evading
+            or view.motion not in _STANDING
+            or is_lane(view.resource)
+            or not view.resource
+        ):
+            return False
+        start = self.now_ms + self.lead_ms
+        index = next(
+            (
+                i
+                for i, step in enumerate(plan.steps[:-1])
+                if step.resource == view.resource
+                and step.action in _WAITS
+                and step.enter_ms <= self.now_ms
+                and step.exit_ms > start
+            ),
+            None,
+        )
+        if index is None:
+            return False  # it would have left by now, or it has reached its goal
+        waited = plan.steps[index]
+        steps = (dataclasses.replace(waited, enter_ms=start), *plan.steps[index + 1 :])
+        request = dataclasses.replace(
+            plan.request,
+            start=view.resource,
+            heading_to=None,
+            start_ms=start,
+            prefix=(),
+            depart_ms=0,
+        )
+        rest = dataclasses.replace(plan, steps=steps, start_ms=start, request=request)
+        previous = self.table.release(view.id)
+        try:
+            self.table.reserve(rest)
+        except ReservationConflict:
+            if previous is not None:
+                with contextlib.suppress(ReservationConflict):
+                    self.table.reserve(previous)
+            return False
+        self.resumed_plans += 1
+        view.mode = "busy" if job is not None and job.phase != Phase.DONE else "free"
+        self._send(view, rest, cause, "released onto the plan it waited on", 0, job)
+        return True
 
     def evade(
         self,
@@ -1009,8 +1107,7 @@ class FleetManager:
                 "robot held for a worker for long: released",
                 extra={"robot": view.id, "held_s": held_ms // 1000, "for": view.held_for},
             )
-            view.held = False
-            self._plan_current(view, job, pb.REPLAN_CAUSE_HUMAN_PLAN, "hold expired")
+            self._release(view, pb.REPLAN_CAUSE_HUMAN_PLAN, "hold expired")
             return
         if view.mode == "decommissioned":
             return
@@ -1470,6 +1567,7 @@ class FleetManager:
         job: Job | None,
     ) -> None:
         view.plan_id = f"{view.id}-{next(self._plan_ids)}"
+        view.resumable = None  # a new plan: the one it waited on is over
         self.plans_kept_ahead += bool(plan.request.prefix)
         view.plan_sent_ms = self.now_ms
         view.reserved = plan
@@ -1532,7 +1630,9 @@ class FleetManager:
             self._queue_stop(view.id, pb.ROBOT_COMMAND_KIND_STOP, f"no plan: {reason}")
         view.plan_id = ""
         if view.resource:
-            self._hold_place(view, view.resource)
+            # Until its retry (see "Late robots"), renewed at each retry that fails and
+            # extended while it stands failed (_keep_reserved).
+            self._hold_place(view, view.resource, self.config.failed_hold_ms)
 
     def _drop_plan(self, view: RobotView, reason: str) -> None:
         """A robot whose reservations were released to make room, and which is not planned
@@ -1553,11 +1653,12 @@ class FleetManager:
         view.plan_id = ""
         self._park(view)
 
-    def _park(self, view: RobotView) -> None:
-        """Keep the node a robot stands on reserved (it is not going anywhere now)."""
+    def _park(self, view: RobotView, hold_ms: int | None = None) -> None:
+        """Keep the node a robot stands on reserved (it is not going anywhere now), for
+        ``hold_ms`` (default ``park_ms``)."""
         if is_lane(view.resource) or not view.resource:
             return
-        self._hold_place(view, view.resource)
+        self._hold_place(view, view.resource, hold_ms)
 
     def _hold_place(self, view: RobotView, resource: str, hold_ms: int | None = None) -> None:
         """Reserve ``resource`` for a robot that is physically there now. Humans' windows do
@@ -1714,9 +1815,10 @@ class FleetManager:
         place of a robot held for a worker, however long the human-aware planner holds it
         (its place ran out after ``park_ms``, and others were planned into it)."""
         plan = self.table.plans.get(view.id)
+        failed = view.mode == "failed"
         if plan is None:
             if not is_lane(view.resource) and view.resource:
-                self._park(view)
+                self._park(view, self.config.failed_hold_ms if failed else None)
             return
         refresh_ms = self.config.hold_refresh_ms
         left_ms = plan.steps[-1].exit_ms - self.now_ms
@@ -1725,16 +1827,18 @@ class FleetManager:
         if view.goal in self._station_nodes:
             refresh_ms = min(refresh_ms, self.config.station_hold_ms // 2)
         # A held robot stands where it was stopped, off its goal, until the human-aware
-        # planner releases it: its place is kept as a goal is.
+        # planner releases it, and a failed one until a retry finds it a plan: its place
+        # is kept as a goal is.
         standing = view.resource == view.goal or (
-            view.held and plan.steps[-1].resource == view.resource
+            (view.held or failed) and plan.steps[-1].resource == view.resource
         )
         if left_ms < refresh_ms and standing:
             try:
                 self.table.hold_until(view.id, self.now_ms + self.config.goal_hold_ms)
             except ReservationConflict:
                 # Someone was planned through the node this robot still stands on.
-                self._stand_firm(view, pb.REPLAN_CAUSE_DELAY)
+                hold_ms = self.config.failed_hold_ms if failed else None
+                self._stand_firm(view, pb.REPLAN_CAUSE_DELAY, hold_ms)
 
     def _go_home(self, view: RobotView) -> bool:
         view.mode = "free"

@@ -123,6 +123,7 @@ class FleetLoop:
             "ignored_states": manager.ignored_states,
             "withdrawn_plans": manager.withdrawn_plans,
             "plans_kept_ahead": manager.plans_kept_ahead,
+            "resumed_plans": manager.resumed_plans,
             "short_cycles": manager.short_cycles,
             "deferred_robots": manager.deferred_robots,
             "urgent_robots": manager.urgent_robots,

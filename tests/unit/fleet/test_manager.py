@@ -989,6 +989,113 @@ def test_a_late_robot_stands_firm_only_until_it_is_planned_again(layout):
     assert fleet.table.timelines.is_free(place, now, now + hold, ignore={first.id})
 
 
+def test_a_failed_robot_holds_its_place_until_its_retry_not_for_the_park(layout):
+    """A robot no plan was found for holds its place ``failed_hold_ms``, not ``park_ms``:
+    only the robots due through the place meanwhile are planned around it. Held for the
+    park, every robot due there in the next minute was, though the failed robot is tried
+    again after ``retry_ms`` and mostly leaves then."""
+    fleet, first, second = _two_idle_robots(layout)
+    place, now, hold = first.resource, fleet.now_ms, fleet.config.failed_hold_ms
+    assert fleet.config.retry_ms < hold < fleet.config.park_ms
+    fleet.table.release(first.id)  # (its plan, whatever it was, is given up)
+    _through(fleet, second, place, hold + 2_000)
+    later = fleet.table.plans[second.id]
+    fleet._failed(first, "no route in the free time windows", "somewhere")
+    assert first.mode == "failed"
+    assert fleet.table.plans[second.id] is later, "due after the hold: left as it was"
+    (step,) = fleet.table.plans[first.id].steps
+    assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + hold)
+    fleet.table.release(first.id)
+    _through(fleet, second, place, hold // 2)
+    sooner = fleet.table.plans[second.id]
+    fleet._failed(first, "no route in the free time windows", "somewhere")
+    assert fleet.table.plans.get(second.id) is not sooner, "due within it: planned around it"
+    assert fleet.table.timelines.is_free(place, now, now + hold, ignore={first.id})
+
+
+def test_a_failed_robot_keeps_its_place_for_as_long_as_it_stands_failed(layout):
+    """A failed robot whose retries wait (here: never due) stands where it is: its place is
+    extended as a goal's, past ``failed_hold_ms`` and past ``park_ms``, so nobody is
+    planned into it."""
+    config = FleetConfig(retry_ms=10**9)
+    run = Run(layout, few_robots([], robots=2), FleetManager(layout, config))
+    run.until(2_000)
+    fleet = run.fleet
+    robot = fleet.robots[sorted(fleet.robots)[0]]
+    fleet._failed(robot, "no route in the free time windows", "somewhere")
+    run.until(run.world.t_ms + fleet.config.park_ms + 10_000)
+    assert robot.mode == "failed"
+    now = fleet.now_ms
+    assert not fleet.table.timelines.is_free(robot.resource, now, now + 6_000, set())
+
+
+def _waiting_on_a_plan(fleet: FleetManager, robot: RobotView, wait_ms: int) -> Plan:
+    """Send ``robot`` a plan that waits ``wait_ms`` where it stands, then drives to a
+    neighbouring node and holds it; the robot reports it is waiting on it."""
+    home, now = robot.resource, fleet.now_ms
+    lane, (a, b) = next((lane, e) for lane, e in sorted(fleet.graph.ends.items()) if home in e)
+    there = b if a == home else a
+    leave = now + wait_ms
+    steps = (
+        Step(home, now - 1_000, leave, pb.STEP_ACTION_HOLD),
+        Step(lane, leave, leave + 2_000),
+        Step(there, leave + 2_000, leave + 20_000, pb.STEP_ACTION_HOLD),
+    )
+    request = fleet._place_plan(robot.id, home, now, now + 1, frozenset()).request
+    request = dataclasses.replace(request, goal=there)
+    plan = Plan(robot.id, steps, leave + 2_000, now - 1_000, FreeOptimum.known(0), 0, request)
+    fleet.table.release(robot.id)
+    fleet.table.reserve(plan)
+    fleet._send(robot, plan, pb.REPLAN_CAUSE_NEW_JOB, "", 0, None)
+    fleet.flush()
+    robot.sim_plan_id, robot.motion, robot.mode = robot.plan_id, pb.MOTION_STATE_WAITING, "free"
+    return plan
+
+
+def test_a_robot_held_while_it_waited_is_released_onto_the_rest_of_its_plan(layout):
+    """Interrupted while it waited on a node, a robot is released onto the rest of the
+    plan it waited on, from where it stands: no search, the same steps from the node on."""
+    fleet, first, _second = _two_idle_robots(layout)
+    plan = _waiting_on_a_plan(fleet, first, 20_000)
+    fleet.interrupt([first.id], False, "a worker")
+    first.motion = pb.MOTION_STATE_STOPPED  # the interruption reached it
+    fleet.now_ms += 2_000
+    searches = sum(fleet.searches.values())
+    assert fleet.replan_robots([first.id], False, pb.REPLAN_CAUSE_HUMAN_PLAN) == ([first.id], [])
+    assert sum(fleet.searches.values()) == searches, "no search"
+    assert fleet.resumed_plans == 1 and not first.held
+    held = fleet.table.plans[first.id]
+    start = fleet.now_ms + fleet.lead_ms
+    assert held.steps[0] == dataclasses.replace(plan.steps[0], enter_ms=start)
+    assert held.steps[1:] == plan.steps[1:]
+    (sent,) = fleet.flush().plans
+    assert sent.plan_id == first.plan_id
+    assert [(s.resource, s.enter_ms) for s in sent.steps] == [
+        (s.resource, s.enter_ms) for s in held.steps
+    ]
+
+
+def test_a_released_robot_whose_plan_meets_the_workers_windows_is_planned_again(layout):
+    """The rest of the plan it waited on crosses the worker's windows (the reason it was
+    held), or its wait is over: the released robot is planned again, not resumed."""
+    fleet, first, _second = _two_idle_robots(layout)
+    plan = _waiting_on_a_plan(fleet, first, 20_000)
+    fleet.interrupt([first.id], False, "a worker")
+    there = plan.steps[2]
+    window = pb.PlanStep(resource=there.resource, enter_ms=there.enter_ms, exit_ms=there.exit_ms)
+    fleet.set_human_windows("h1", [window])
+    fleet.now_ms += 2_000
+    fleet.replan_robots([first.id], False, pb.REPLAN_CAUSE_HUMAN_PLAN)
+    assert fleet.resumed_plans == 0
+    assert all(s.resource != there.resource for s in fleet.table.plans[first.id].steps)
+    fleet, first, _second = _two_idle_robots(layout)
+    _waiting_on_a_plan(fleet, first, 3_000)
+    fleet.interrupt([first.id], False, "a worker")
+    fleet.now_ms += 3_000  # its wait there is over
+    fleet.replan_robots([first.id], False, pb.REPLAN_CAUSE_HUMAN_PLAN)
+    assert fleet.resumed_plans == 0
+
+
 def test_a_late_robot_is_stood_firm_for_the_late_hold(layout, monkeypatch):
     """The delay replan of a stopped late robot stands it firm for ``late_hold_ms``; a
     robot held for a worker, for ``held_hold_ms``."""
