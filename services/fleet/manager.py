@@ -69,7 +69,13 @@ Choices where the notes leave room:
   fails and extended as a goal's while it stands failed: held for the park, each failure
   had every robot due through its place in the next minute planned again (in the
   real-time 1800 s run at 800 robots, 14 % of the fleet's profile samples from 700 s on),
-  though the robot mostly left at a retry long before.
+  though the robot mostly left at a retry long before. So do, for ``late_hold_ms``, a
+  robot whose plan is gone (stopped by someone, rejected), planned again at once as an
+  interrupted robot, and one in a safety stop, planned again once the worker has gone;
+  each place is extended as a goal's while the robot still stands so (held for the park,
+  a safety stop that outlasted it left the robot standing unreserved), and a robot whose
+  extension is taken (someone was planned through where it stands) stands firm for
+  ``goal_hold_ms``, as long as an extension would have held it, not for the park.
 * **Released onto the plan it waited on**: a robot interrupted for a worker while it
   waited on a node, on the plan it reports, is released (:meth:`replan_robots`, or its hold
   expiring) onto the rest of that plan from where it stands, if it stands there still,
@@ -1164,7 +1170,7 @@ class FleetManager:
             if not view.safety_stopped:
                 # It stays where it is while the worker is close: hold that, move the others.
                 view.safety_stopped = True
-                self._stand_firm(view, pb.REPLAN_CAUSE_SAFETY_REGION)
+                self._stand_firm(view, pb.REPLAN_CAUSE_SAFETY_REGION, self.config.late_hold_ms)
             return
         if view.safety_stopped:
             view.safety_stopped = False
@@ -1651,7 +1657,7 @@ class FleetManager:
         view.mode = "interrupted"
         view.evading = False  # planned again as an interrupted robot (see _progress)
         view.plan_id = ""
-        self._park(view)
+        self._park(view, self.config.late_hold_ms)  # it is planned again at once
 
     def _park(self, view: RobotView, hold_ms: int | None = None) -> None:
         """Keep the node a robot stands on reserved (it is not going anywhere now), for
@@ -1827,17 +1833,20 @@ class FleetManager:
         if view.goal in self._station_nodes:
             refresh_ms = min(refresh_ms, self.config.station_hold_ms // 2)
         # A held robot stands where it was stopped, off its goal, until the human-aware
-        # planner releases it, and a failed one until a retry finds it a plan: its place
-        # is kept as a goal is.
+        # planner releases it, a failed one until a retry finds it a plan, an interrupted
+        # one until it is planned again, one in a safety stop until the worker has gone:
+        # its place (held for a short while, see "Late robots") is kept as a goal's is.
+        stopped = view.held or failed or view.safety_stopped or view.mode == "interrupted"
         standing = view.resource == view.goal or (
-            (view.held or failed) and plan.steps[-1].resource == view.resource
+            stopped and plan.steps[-1].resource == view.resource
         )
         if left_ms < refresh_ms and standing:
             try:
                 self.table.hold_until(view.id, self.now_ms + self.config.goal_hold_ms)
             except ReservationConflict:
-                # Someone was planned through the node this robot still stands on.
-                hold_ms = self.config.failed_hold_ms if failed else None
+                # Someone was planned through the node this robot still stands on: held
+                # as long as an extension would have held it (the next one follows).
+                hold_ms = self.config.failed_hold_ms if failed else self.config.goal_hold_ms
                 self._stand_firm(view, pb.REPLAN_CAUSE_DELAY, hold_ms)
 
     def _go_home(self, view: RobotView) -> bool:

@@ -1096,6 +1096,42 @@ def test_a_released_robot_whose_plan_meets_the_workers_windows_is_planned_again(
     assert fleet.resumed_plans == 0
 
 
+def test_robots_that_stop_to_be_planned_again_hold_their_places_briefly(layout, monkeypatch):
+    """A robot whose plan is gone (stopped, rejected) is planned again at once, and one in a
+    safety stop as soon as the worker has gone: each holds its place ``late_hold_ms``, not
+    ``park_ms`` (extended while it still stands so: the next test)."""
+    fleet, first, _second = _two_idle_robots(layout)
+    parks: list[int | None] = []
+    monkeypatch.setattr(fleet, "_park", lambda view, hold_ms=None: parks.append(hold_ms))
+    first.plan_id, first.sim_plan_id, first.motion = "lost", "", pb.MOTION_STATE_STOPPED
+    first.mode, first.plan_sent_ms = "busy", fleet.now_ms - 10_000
+    fleet._progress(first)
+    assert (first.mode, parks) == ("interrupted", [fleet.config.late_hold_ms])
+    holds: list[tuple[int, int | None]] = []
+    monkeypatch.setattr(
+        fleet, "_stand_firm", lambda view, cause, hold_ms=None: holds.append((cause, hold_ms))
+    )
+    first.mode, first.motion = "busy", pb.MOTION_STATE_SAFETY_STOP
+    fleet._progress(first)
+    assert holds == [(pb.REPLAN_CAUSE_SAFETY_REGION, fleet.config.late_hold_ms)]
+
+
+def test_a_robot_in_a_long_safety_stop_keeps_its_place(layout):
+    """A robot stays in its safety stop past its brief hold and past a park (the worker
+    stays close): its place is extended as a goal's for as long, so nobody is planned into
+    it (held for the park, it was left unreserved after a minute)."""
+    fleet, first, _second = _two_idle_robots(layout)
+    first.mode, first.motion, first.goal = "busy", pb.MOTION_STATE_SAFETY_STOP, "elsewhere"
+    fleet._progress(first)
+    assert first.safety_stopped
+    place = first.resource
+    for _ in range((fleet.config.park_ms + 20_000) // 1_000):
+        fleet.now_ms += 1_000
+        fleet._keep_reserved(first)
+    now = fleet.now_ms
+    assert not fleet.table.timelines.is_free(place, now, now + 6_000, set())
+
+
 def test_a_late_robot_is_stood_firm_for_the_late_hold(layout, monkeypatch):
     """The delay replan of a stopped late robot stands it firm for ``late_hold_ms``; a
     robot held for a worker, for ``held_hold_ms``."""
