@@ -84,7 +84,7 @@ Choices where the notes leave room:
   made before the worker's windows, and a robot due through its place meanwhile is planned
   around it: the table holds). No search: in the 1800 s real-time run at 800 robots the
   releases, every released robot planned again, were 18 % of the fleet's profile samples
-  from 700 s on, single requests for 20 to 46 robots taking 1 to 6.6 s, all other
+  from 700 s on, single requests for 17 to 46 robots taking 1 to 6.6 s, all other
   robots waiting meanwhile. Counted as ``resumed_plans``; their plans are sent as
   ``HUMAN_PLAN`` replans with the detail "released onto the plan it waited on", and are not
   searches, so not in the plan latencies.
