@@ -966,27 +966,36 @@ def _through(fleet: FleetManager, robot: RobotView, place: str, after_ms: int) -
     fleet.table.reserve(fleet._place_plan(robot.id, place, start, start + 500, frozenset()))
 
 
-def test_a_late_robot_stands_firm_only_until_it_is_planned_again(layout):
-    """A robot standing firm to be planned again at once holds its place ``late_hold_ms``,
-    not ``park_ms``: only the robots due through the place meanwhile are planned around it.
-    Held for the park, every robot due there in the next minute was, though the late robot
-    leaves as soon as its new plan comes (their due times spread evenly over the minute)."""
-    fleet, first, second = _two_idle_robots(layout)
-    place, now, hold = first.resource, fleet.now_ms, fleet.config.late_hold_ms
-    assert hold < fleet.config.park_ms
+def _holds_only_for(fleet, first: RobotView, second: RobotView, hold: int, stand) -> None:
+    """``stand()`` makes ``first`` hold its place for ``hold`` ms: a robot due through the
+    place after the hold keeps its plan, one due within it is planned around it."""
+    place, now = first.resource, fleet.now_ms
     fleet.table.release(first.id)  # (its plan, whatever it was, is given up)
     _through(fleet, second, place, hold + 2_000)
     later = fleet.table.plans[second.id]
-    fleet._stand_firm(first, pb.REPLAN_CAUSE_DELAY, hold)
+    stand()
     assert fleet.table.plans[second.id] is later, "due after the hold: left as it was"
     (step,) = fleet.table.plans[first.id].steps
     assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + hold)
     fleet.table.release(first.id)
     _through(fleet, second, place, hold // 2)
     sooner = fleet.table.plans[second.id]
-    fleet._stand_firm(first, pb.REPLAN_CAUSE_DELAY, hold)
+    stand()
     assert fleet.table.plans.get(second.id) is not sooner, "due within it: planned around it"
     assert fleet.table.timelines.is_free(place, now, now + hold, ignore={first.id})
+
+
+def test_a_late_robot_stands_firm_only_until_it_is_planned_again(layout):
+    """A robot standing firm to be planned again at once holds its place ``late_hold_ms``,
+    not ``park_ms``: only the robots due through the place meanwhile are planned around it.
+    Held for the park, every robot due there in the next minute was, though the late robot
+    leaves as soon as its new plan comes (their due times spread evenly over the minute)."""
+    fleet, first, second = _two_idle_robots(layout)
+    hold = fleet.config.late_hold_ms
+    assert hold < fleet.config.park_ms
+    _holds_only_for(
+        fleet, first, second, hold, lambda: fleet._stand_firm(first, pb.REPLAN_CAUSE_DELAY, hold)
+    )
 
 
 def test_a_failed_robot_holds_its_place_until_its_retry_not_for_the_park(layout):
@@ -995,22 +1004,14 @@ def test_a_failed_robot_holds_its_place_until_its_retry_not_for_the_park(layout)
     park, every robot due there in the next minute was, though the failed robot is tried
     again after ``retry_ms`` and mostly leaves then."""
     fleet, first, second = _two_idle_robots(layout)
-    place, now, hold = first.resource, fleet.now_ms, fleet.config.failed_hold_ms
+    hold = fleet.config.failed_hold_ms
     assert fleet.config.retry_ms < hold < fleet.config.park_ms
-    fleet.table.release(first.id)  # (its plan, whatever it was, is given up)
-    _through(fleet, second, place, hold + 2_000)
-    later = fleet.table.plans[second.id]
-    fleet._failed(first, "no route in the free time windows", "somewhere")
-    assert first.mode == "failed"
-    assert fleet.table.plans[second.id] is later, "due after the hold: left as it was"
-    (step,) = fleet.table.plans[first.id].steps
-    assert (step.resource, step.enter_ms, step.exit_ms) == (place, now, now + hold)
-    fleet.table.release(first.id)
-    _through(fleet, second, place, hold // 2)
-    sooner = fleet.table.plans[second.id]
-    fleet._failed(first, "no route in the free time windows", "somewhere")
-    assert fleet.table.plans.get(second.id) is not sooner, "due within it: planned around it"
-    assert fleet.table.timelines.is_free(place, now, now + hold, ignore={first.id})
+
+    def fail() -> None:
+        fleet._failed(first, "no route in the free time windows", "somewhere")
+        assert first.mode == "failed"
+
+    _holds_only_for(fleet, first, second, hold, fail)
 
 
 def test_a_failed_robot_keeps_its_place_for_as_long_as_it_stands_failed(layout):
